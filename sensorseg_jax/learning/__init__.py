@@ -1,0 +1,1 @@
+"""Learning and evaluation: policies, the shared evaluation harness, tabular Q-learning."""

@@ -1,0 +1,37 @@
+"""The policy interface the evaluation harness runs, the same for every method.
+
+A policy is a pytree (its tables and models are leaves) with two pure methods:
+`init(obs)` gives the per-env carry at the trial start, `act(carry, obs, key)`
+gives (primitive, carry) every tick. "Repeat the action until the state changes"
+is a carry that remembers the state and the primitive it chose there.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from sensorseg_jax.pytree import pytree_dataclass
+
+
+class Policy:
+    def init(self, obs):
+        return ()
+
+    def act(self, carry, obs, key):
+        raise NotImplementedError
+
+
+@pytree_dataclass
+class Hold:
+    state: jnp.ndarray      # i32 state the current action was chosen in (-1: none yet)
+    primitive: jnp.ndarray  # i32 primitive being repeated
+
+
+def hold_until_state_changes(carry: Hold, state, choose):
+    """Keep the primitive while the state is unchanged; else call `choose(state)`."""
+    changed = state != carry.state
+    primitive = jnp.where(changed, choose(state), carry.primitive).astype(jnp.int32)
+    return primitive, Hold(state=jnp.asarray(state, jnp.int32), primitive=primitive)
+
+
+def fresh_hold():
+    return Hold(state=jnp.int32(-1), primitive=jnp.int32(0))

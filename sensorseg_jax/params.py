@@ -1,0 +1,133 @@
+"""Scene parameters: the paper's numbers, each a field with the paper's default.
+
+Params are pytrees separate from state (gymnax style): any array-valued field can
+be swept with `vmap`. Static fields fix shapes or code paths. `validate` gives a
+clear error naming the bad field; it checks concrete values and skips tracers.
+"""
+from __future__ import annotations
+
+
+import numpy as np
+
+from sensorseg_jax.pytree import is_concrete, pytree_dataclass, static
+
+PRIMITIVE_SETS = ("pws8", "pws9")
+
+
+class ParamError(ValueError):
+    """A parameter is out of range; the message names the field and value."""
+
+
+@pytree_dataclass
+class CameraParams:
+    """Pinhole camera at the robot centre, horizontal, no tilt (paper Fig. 5)."""
+
+    image_width: float = 512.0      # px, origin at the image centre
+    image_height: float = 480.0     # px
+    fov_deg: float = 36.0           # horizontal visual angle
+    height: float = 0.10            # m above the floor: our pick, the paper gives none
+    near: float = 0.01              # m: points closer along the axis are not imaged
+
+    @property
+    def focal_px(self):
+        """f so that the horizontal half-angle maps to half the image width (~788 px)."""
+        import jax.numpy as jnp
+
+        return 0.5 * self.image_width / jnp.tan(jnp.deg2rad(0.5 * self.fov_deg))
+
+
+@pytree_dataclass
+class SoccerParams:
+    """Simulation II (the `paper` scene). Lengths in m, times in s, speeds in m/s."""
+
+    field_size: float = 3.0             # square field, centred at the origin
+    goal_width: float = 0.9             # posts at x = +-width/2 on the top line y = size/2
+    goal_height: float = 0.23
+    robot_width: float = 0.31
+    robot_length: float = 0.45
+    max_speed: float = 1.1              # wheel (and translation) speed limit
+    max_turn_rate: float = 4.8          # rad/s with the wheels opposite at max_speed
+    ball_diameter: float = 0.09
+    ball_decay: float = 0.8             # ball speed x0.8 per tick ("viscous friction")
+    ball_restitution: float = 1.0       # 1: elastic bounce off the (infinitely heavy) robot
+    tick: float = 0.033                 # one action primitive = one image frame
+    image_delay_ticks: int = 1          # observation lags the world by this many ticks (0 or 1)
+    motor_lag: float = 0.1              # s, first-order time constant of wheel speed
+    trial_ticks: int = 500              # a trial that has not scored by then is a time-out
+    start_margin: float = 0.1           # m between starts (ball, robot centre) and the field edge
+    camera: CameraParams = CameraParams()
+    substeps: int = static(2)           # integration substeps per tick (ball moves <4 cm each)
+    primitive_set: str = static("pws8")  # pws8: 3x3 motor pairs without (stop, stop)
+
+    @property
+    def wheel_base(self):
+        """Effective wheel separation W: opposite wheels at max_speed turn at max_turn_rate."""
+        return 2.0 * self.max_speed / self.max_turn_rate
+
+    def validate(self) -> "SoccerParams":
+        positive = ("field_size", "goal_width", "goal_height", "robot_width", "robot_length",
+                    "max_speed", "max_turn_rate", "ball_diameter", "tick", "motor_lag")
+        for name in positive:
+            _check(name, getattr(self, name), lambda v: v > 0, "must be > 0")
+        _check("ball_decay", self.ball_decay, lambda v: 0 <= v <= 1, "must be in [0, 1]")
+        _check("ball_restitution", self.ball_restitution, lambda v: 0 <= v <= 1, "must be in [0, 1]")
+        _check("image_delay_ticks", self.image_delay_ticks, lambda v: v in (0, 1), "must be 0 or 1")
+        _check("trial_ticks", self.trial_ticks, lambda v: v >= 1, "must be >= 1")
+        _check("start_margin", self.start_margin, lambda v: v >= 0, "must be >= 0")
+        if all(map(is_concrete, (self.field_size, self.robot_length, self.robot_width))):
+            robot = float(np.hypot(np.max(self.robot_length), np.max(self.robot_width)))
+            if np.min(self.field_size) <= robot + 2 * np.max(self.start_margin):
+                raise ParamError(
+                    f"field_size={self.field_size} is too small for a robot of diagonal "
+                    f"{robot:.3f} m with start_margin={self.start_margin}")
+            if np.max(self.goal_width) >= np.min(self.field_size):
+                raise ParamError(f"goal_width={self.goal_width} must be < field_size={self.field_size}")
+        if self.substeps < 1:
+            raise ParamError(f"substeps={self.substeps} must be >= 1")
+        if self.primitive_set not in PRIMITIVE_SETS:
+            raise ParamError(f"unknown primitive_set={self.primitive_set!r}; known: {PRIMITIVE_SETS}")
+        cam = self.camera
+        for name in ("image_width", "image_height", "near"):
+            _check(f"camera.{name}", getattr(cam, name), lambda v: v > 0, "must be > 0")
+        _check("camera.fov_deg", cam.fov_deg, lambda v: 0 < v < 180, "must be in (0, 180)")
+        _check("camera.height", cam.height, lambda v: v >= 0, "must be >= 0")
+        return self
+
+
+@pytree_dataclass
+class GridParams:
+    """Simulation I: a size x size world, goal circle at the centre, 4 unit moves."""
+
+    size: float = 100.0
+    goal_radius: float = 5.0
+    step: float = 1.0
+    trial_ticks: int = 1000
+
+    def validate(self) -> "GridParams":
+        for name in ("size", "goal_radius", "step"):
+            _check(name, getattr(self, name), lambda v: v > 0, "must be > 0")
+        _check("trial_ticks", self.trial_ticks, lambda v: v >= 1, "must be >= 1")
+        if all(map(is_concrete, (self.size, self.goal_radius))):
+            if 2 * np.max(self.goal_radius) >= np.min(self.size):
+                raise ParamError(f"goal_radius={self.goal_radius} must be < size/2={np.min(self.size) / 2}")
+        return self
+
+
+def check_batch_size(name: str, value: int) -> int:
+    """Batch sizes and counts must be positive Python ints."""
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+        raise ParamError(f"{name}={value!r} must be a positive integer")
+    return int(value)
+
+
+def _check(name, value, ok, why):
+    """Raise ParamError if any concrete entry of `value` fails `ok`."""
+    if value is None or not is_concrete(value):
+        return
+    arr = np.asarray(value)
+    if not np.all(np.vectorize(ok, otypes=[bool])(arr)) or not np.all(np.isfinite(arr)):
+        raise ParamError(f"{name}={value!r} {why}")
+
+
+__all__ = ["CameraParams", "SoccerParams", "GridParams", "ParamError", "PRIMITIVE_SETS",
+           "check_batch_size"]

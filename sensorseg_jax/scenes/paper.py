@@ -1,0 +1,206 @@
+"""Simulation II: the paper's own kinematic soccer world, in pure JAX.
+
+A PWS robot (two wheels, each forward / stop / back) pushes a ball into a goal on
+the top line of a square field. Kinematics, not physics: the wheel speeds follow
+the command with a first-order lag, the ball bounces elastically off the moving
+(infinitely heavy) robot and loses speed x0.8 per tick. The robot sees the world
+through `sensing.camera` one tick late. Field centred at the origin, goal at
+y = +field_size / 2.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from sensorseg_jax.params import ParamError, SoccerParams
+from sensorseg_jax.pytree import pytree_dataclass
+from sensorseg_jax.scenes.base import (BALL_OUT, GOAL, ROBOT_OUT, RUNNING, Scene, SceneState,
+                                       freeze_if_done, timeout_event)
+from sensorseg_jax.sensing.camera import FEATURE_NAMES, FEATURE_RANGES, project_scene, update_memory
+
+# (left, right) wheel commands in units of max_speed.
+PRIMITIVE_SETS = {
+    "pws8": (("forward", (1, 1)), ("backward", (-1, -1)), ("fwd_left", (0, 1)),
+             ("fwd_right", (1, 0)), ("back_left", (0, -1)), ("back_right", (-1, 0)),
+             ("spin_left", (-1, 1)), ("spin_right", (1, -1))),
+}
+PRIMITIVE_SETS["pws9"] = PRIMITIVE_SETS["pws8"] + (("stop", (0, 0)),)
+
+
+@pytree_dataclass
+class SoccerWorld:
+    robot_xy: jnp.ndarray   # f32[2] robot centre
+    theta: jnp.ndarray      # f32 heading (rad), 0 = +x, pi/2 = towards the goal
+    wheels: jnp.ndarray     # f32[2] actual (left, right) wheel speeds, m/s
+    ball_xy: jnp.ndarray    # f32[2]
+    ball_vel: jnp.ndarray   # f32[2]
+
+
+def wheel_commands(primitive_set: str):
+    if primitive_set not in PRIMITIVE_SETS:
+        raise ParamError(f"unknown primitive_set={primitive_set!r}; known: {tuple(PRIMITIVE_SETS)}")
+    return jnp.array([cmd for _, cmd in PRIMITIVE_SETS[primitive_set]], jnp.float32)
+
+
+def ball_robot_gap(robot_xy, theta, ball_xy, params):
+    """Distance from the ball centre to the robot's rectangle (negative inside)."""
+    lx, ly = _to_body(robot_xy, theta, ball_xy)
+    ox = jnp.abs(lx) - 0.5 * params.robot_length
+    oy = jnp.abs(ly) - 0.5 * params.robot_width
+    outside = jnp.sqrt(jnp.maximum(ox, 0.0) ** 2 + jnp.maximum(oy, 0.0) ** 2)
+    return outside + jnp.minimum(jnp.maximum(ox, oy), 0.0)
+
+
+def _to_body(robot_xy, theta, point_xy):
+    """World point -> robot frame (x forward, y to the left)."""
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    dx, dy = point_xy[0] - robot_xy[0], point_xy[1] - robot_xy[1]
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+def collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params):
+    """Elastic bounce of the ball off the moving rectangle; the ball is pushed out of it.
+
+    Written with scalar components: under `vmap` every quantity is one contiguous
+    [B] vector, which XLA vectorises far better than many [B, 2] arrays.
+    """
+    radius = 0.5 * params.ball_diameter
+    hx, hy = 0.5 * params.robot_length, 0.5 * params.robot_width
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    lx, ly = _to_body(robot_xy, theta, ball_xy)
+    cx, cy = jnp.clip(lx, -hx, hx), jnp.clip(ly, -hy, hy)
+    dx, dy = lx - cx, ly - cy
+    dist = jnp.sqrt(dx * dx + dy * dy)
+    inside = dist < 1e-9
+    # Centre inside the body: leave through the nearest face.
+    through_x = (hx - jnp.abs(lx)) < (hy - jnp.abs(ly))
+    sx, sy = jnp.where(lx < 0, -1.0, 1.0), jnp.where(ly < 0, -1.0, 1.0)
+    safe = jnp.where(inside, 1.0, dist)
+    nx = jnp.where(inside, jnp.where(through_x, sx, 0.0), dx / safe)
+    ny = jnp.where(inside, jnp.where(through_x, 0.0, sy), dy / safe)
+    px = jnp.where(inside & through_x, sx * hx, cx)
+    py = jnp.where(inside & ~through_x, sy * hy, cy)
+    # Back to the world frame: normal, lever arm, velocity of the contact point.
+    nwx, nwy = c * nx - s * ny, s * nx + c * ny
+    awx, awy = c * px - s * py, s * px + c * py
+    vpx, vpy = v * c - omega * awy, v * s + omega * awx
+    approach = (ball_vel[0] - vpx) * nwx + (ball_vel[1] - vpy) * nwy
+    touching = inside | (dist < radius)
+    hit = touching & (approach < 0)
+    push = (1.0 + params.ball_restitution) * approach
+    new_vel = jnp.stack([jnp.where(hit, ball_vel[0] - push * nwx, ball_vel[0]),
+                         jnp.where(hit, ball_vel[1] - push * nwy, ball_vel[1])])
+    new_xy = jnp.stack([jnp.where(touching, robot_xy[0] + awx + radius * nwx, ball_xy[0]),
+                        jnp.where(touching, robot_xy[1] + awy + radius * nwy, ball_xy[1])])
+    return new_xy, new_vel
+
+
+class PaperScene(Scene):
+    """The `paper` scene: kinematic soccer with the camera model, per env."""
+
+    name = "paper"
+    feature_names = FEATURE_NAMES
+    feature_ranges = FEATURE_RANGES
+    num_objects = 2
+
+    def __init__(self, primitive_set: str = "pws8"):
+        self.wheel_table = wheel_commands(primitive_set)
+        self.primitive_set = primitive_set
+        self.primitive_names = tuple(name for name, _ in PRIMITIVE_SETS[primitive_set])
+
+    def default_params(self) -> SoccerParams:
+        return SoccerParams()
+
+    # --- observation -------------------------------------------------------------
+    def view(self, world: SoccerWorld, params):
+        return project_scene(world.robot_xy, world.theta, world.ball_xy, params)
+
+    def _state(self, world, prev_side, event, t, params):
+        return SceneState(world=world, obs=update_memory(prev_side, self.view(world, params)),
+                          event=jnp.asarray(event, jnp.int32), t=jnp.asarray(t, jnp.int32))
+
+    def state_at(self, robot_xy, theta, ball_xy, params, ball_vel=(0.0, 0.0)) -> SceneState:
+        """A resting state at a chosen pose (for tests, figures and parity checks)."""
+        world = SoccerWorld(robot_xy=jnp.asarray(robot_xy, jnp.float32),
+                            theta=jnp.asarray(theta, jnp.float32), wheels=jnp.zeros(2),
+                            ball_xy=jnp.asarray(ball_xy, jnp.float32),
+                            ball_vel=jnp.asarray(ball_vel, jnp.float32))
+        return self._state(world, None, RUNNING, 0, params)
+
+    # --- reset ---------------------------------------------------------------------
+    def _draw_world(self, key, params: SoccerParams):
+        k_robot, k_theta, k_ball = jax.random.split(key, 3)
+        half = 0.5 * params.field_size
+        robot_room = half - params.start_margin - 0.5 * params.robot_length
+        ball_room = half - params.start_margin
+        return SoccerWorld(
+            robot_xy=jax.random.uniform(k_robot, (2,), minval=-robot_room, maxval=robot_room),
+            theta=jax.random.uniform(k_theta, (), minval=-jnp.pi, maxval=jnp.pi),
+            wheels=jnp.zeros(2),
+            ball_xy=jax.random.uniform(k_ball, (2,), minval=-ball_room, maxval=ball_room),
+            ball_vel=jnp.zeros(2))
+
+    def _acceptable(self, world, params, observed):
+        clear = ball_robot_gap(world.robot_xy, world.theta, world.ball_xy, params) > 0.5 * params.ball_diameter + 0.01
+        if not observed:
+            return clear
+        return clear & jnp.all(self.view(world, params).visible)
+
+    def reset(self, key, params: SoccerParams, observed: bool = True) -> SceneState:
+        """Rejection-sample robot pose and ball until the start is acceptable.
+
+        observed=True (the paper's starts): ball and goal both in view.
+        """
+        def draw(carry):
+            k, _ = carry
+            k, sub = jax.random.split(k)
+            return k, self._draw_world(sub, params)
+
+        init = draw((key, self._draw_world(key, params)))
+        _, world = jax.lax.while_loop(lambda c: ~self._acceptable(c[1], params, observed), draw, init)
+        return self._state(world, None, RUNNING, 0, params)
+
+    # --- step ----------------------------------------------------------------------
+    def _substep(self, world: SoccerWorld, command, params: SoccerParams) -> SoccerWorld:
+        dt = params.tick / params.substeps
+        lag = jnp.exp(-dt / params.motor_lag)
+        wl = command[0] + (world.wheels[0] - command[0]) * lag
+        wr = command[1] + (world.wheels[1] - command[1]) * lag
+        v = 0.5 * (wl + wr)
+        omega = (wr - wl) / params.wheel_base
+        mid = world.theta + 0.5 * omega * dt
+        robot_xy = jnp.stack([world.robot_xy[0] + v * dt * jnp.cos(mid),
+                              world.robot_xy[1] + v * dt * jnp.sin(mid)])
+        theta = world.theta + omega * dt
+        theta = jnp.where(theta > jnp.pi, theta - 2 * jnp.pi, jnp.where(theta < -jnp.pi, theta + 2 * jnp.pi, theta))
+        ball_xy = world.ball_xy + world.ball_vel * dt
+        ball_vel = world.ball_vel * params.ball_decay ** (1.0 / params.substeps)
+        ball_xy, ball_vel = collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params)
+        return SoccerWorld(robot_xy=robot_xy, theta=theta, wheels=jnp.stack([wl, wr]),
+                           ball_xy=ball_xy, ball_vel=ball_vel)
+
+    def event(self, before: SoccerWorld, after: SoccerWorld, params: SoccerParams):
+        half = 0.5 * params.field_size
+        (x0, y0), (x1, y1) = before.ball_xy, after.ball_xy
+        crossed_top = y1 > half
+        frac = jnp.clip((half - y0) / jnp.where(y1 != y0, y1 - y0, 1.0), 0.0, 1.0)
+        x_cross = x0 + frac * (x1 - x0)
+        goal = crossed_top & (jnp.abs(x_cross) < 0.5 * params.goal_width)
+        ball_out = jnp.any(jnp.abs(after.ball_xy) > half)
+        robot_out = jnp.any(jnp.abs(after.robot_xy) > half)
+        return jnp.where(goal, GOAL, jnp.where(ball_out, BALL_OUT,
+                                               jnp.where(robot_out, ROBOT_OUT, RUNNING)))
+
+    def step(self, state: SceneState, primitive, params: SoccerParams) -> SceneState:
+        command = self.wheel_table[primitive] * params.max_speed
+        world = state.world
+        for _ in range(params.substeps):
+            world = self._substep(world, command, params)
+        t = state.t + 1
+        event = timeout_event(self.event(state.world, world, params), t, params.trial_ticks)
+        # One tick of image-processing delay: the robot sees the pose it had before the step.
+        seen = jax.tree.map(lambda old, new: jnp.where(params.image_delay_ticks > 0, old, new),
+                            state.world, world)
+        obs = update_memory(state.obs.side, self.view(seen, params))
+        new = SceneState(world=world, obs=obs, event=event, t=t)
+        return freeze_if_done(state, new)

@@ -1,0 +1,124 @@
+"""The projective image-feature model (paper Fig. 5): world poses -> x1..x5.
+
+A horizontal pinhole camera at the robot centre, image origin at the centre, u to
+the right and v up. Pure jnp on one env; `vmap` batches it.
+
+x1  ball diameter in px (f * D / depth)
+x2  image u of the ball centre; the ball counts as seen while any part is in view
+x3  goal size: mean projected height of its two ends in the image (a post, or the
+    point where the goal line leaves the image), each clipped to the image rows
+x4  goal position: mean u of the two ends
+x5  goal orientation: (h_left - h_right) / x3
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from sensorseg_jax.pytree import pytree_dataclass
+from sensorseg_jax.sensing.obs import Obs
+
+FEATURE_NAMES = ("ball size x1", "ball position x2", "goal size x3",
+                 "goal position x4", "goal orientation x5")
+# Nominal ranges (paper's text) used for scales, plots and the hand-designed grid.
+FEATURE_RANGES = ((0.0, 270.0), (-270.0, 270.0), (0.0, 480.0), (-256.0, 256.0), (-1.0, 1.0))
+
+
+@pytree_dataclass
+class CameraView:
+    """Features of one frame before the lost-side memory is applied."""
+
+    x: jnp.ndarray            # f32[5], zeros for objects not in view
+    visible: jnp.ndarray      # bool[2]: ball, goal
+    bearing_side: jnp.ndarray  # i32[2]: -1 / +1 by the sign of the lateral offset
+
+
+def to_camera(robot_xy, theta, point_xy):
+    """World point -> (lateral X to the right, depth Z along the optical axis)."""
+    d = point_xy - robot_xy
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    depth = d[..., 0] * c + d[..., 1] * s
+    lateral = d[..., 0] * s - d[..., 1] * c
+    return lateral, depth
+
+
+def _ball_features(robot_xy, theta, ball_xy, params):
+    cam = params.camera
+    f = cam.focal_px
+    radius = 0.5 * params.ball_diameter
+    lateral, depth = to_camera(robot_xy, theta, ball_xy)
+    safe = jnp.maximum(depth, cam.near)
+    u = f * lateral / safe
+    v = f * (radius - cam.height) / safe
+    r_px = f * radius / safe
+    visible = ((depth > cam.near)
+               & (jnp.abs(u) - r_px < 0.5 * cam.image_width)
+               & (jnp.abs(v) - r_px < 0.5 * cam.image_height))
+    return 2.0 * r_px, u, visible, lateral
+
+
+def _clip_interval(constraints):
+    """Interval [lo, hi] of t in [0, 1] on a segment a + t (b - a) where every g(t) >= 0.
+
+    `constraints` are pairs (g(0), g(1)) of functions linear in t.
+    """
+    lo, hi = jnp.float32(0.0), jnp.float32(1.0)
+    for g0, g1 in constraints:
+        denom = g0 - g1
+        cross = g0 / jnp.where(denom == 0, 1.0, denom)
+        lo = jnp.where((g0 < 0) & (g1 >= 0), jnp.maximum(lo, cross), lo)
+        hi = jnp.where((g0 >= 0) & (g1 < 0), jnp.minimum(hi, cross), hi)
+        empty = (g0 < 0) & (g1 < 0)
+        lo = jnp.where(empty, 1.0, lo)
+        hi = jnp.where(empty, 0.0, hi)
+    return lo, hi
+
+
+def _goal_features(robot_xy, theta, params):
+    cam = params.camera
+    f = cam.focal_px
+    half_w, half_h = 0.5 * cam.image_width, 0.5 * cam.image_height
+    k = half_w / f  # tan of the horizontal half-angle
+    y_line = 0.5 * params.field_size
+    posts = jnp.array([[-0.5, 0.0], [0.5, 0.0]]) * params.goal_width + jnp.array([0.0, 1.0]) * y_line
+    lat, dep = to_camera(robot_xy, theta, posts)
+    # Inside the horizontal frustum and in front: k*Z - X >= 0, k*Z + X >= 0, Z - near >= 0.
+    constraints = [(k * dep[0] - lat[0], k * dep[1] - lat[1]),
+                   (k * dep[0] + lat[0], k * dep[1] + lat[1]),
+                   (dep[0] - cam.near, dep[1] - cam.near)]
+    lo, hi = _clip_interval(constraints)
+    visible = hi - lo > 1e-6
+    t = jnp.stack([lo, hi])
+    end_lat = lat[0] + t * (lat[1] - lat[0])
+    end_dep = jnp.maximum(dep[0] + t * (dep[1] - dep[0]), cam.near)
+    u = jnp.clip(f * end_lat / end_dep, -half_w, half_w)
+    top = jnp.clip(f * (params.goal_height - cam.height) / end_dep, -half_h, half_h)
+    bottom = jnp.clip(f * (0.0 - cam.height) / end_dep, -half_h, half_h)
+    height = top - bottom
+    left_first = u[0] <= u[1]
+    h_left = jnp.where(left_first, height[0], height[1])
+    h_right = jnp.where(left_first, height[1], height[0])
+    x3 = 0.5 * (h_left + h_right)
+    x4 = 0.5 * (u[0] + u[1])
+    x5 = (h_left - h_right) / jnp.where(x3 > 0, x3, 1.0)
+    centre_lat, _ = to_camera(robot_xy, theta, jnp.array([0.0, y_line]))
+    return x3, x4, x5, visible, centre_lat
+
+
+def project_scene(robot_xy, theta, ball_xy, params) -> CameraView:
+    """The five features, visibility and bearing side of ball and goal for one pose."""
+    x1, x2, ball_vis, ball_lat = _ball_features(robot_xy, theta, ball_xy, params)
+    x3, x4, x5, goal_vis, goal_lat = _goal_features(robot_xy, theta, params)
+    x = jnp.stack([jnp.where(ball_vis, x1, 0.0), jnp.where(ball_vis, x2, 0.0),
+                   jnp.where(goal_vis, x3, 0.0), jnp.where(goal_vis, x4, 0.0),
+                   jnp.where(goal_vis, x5, 0.0)]).astype(jnp.float32)
+    visible = jnp.stack([ball_vis, goal_vis])
+    bearing = jnp.where(jnp.stack([ball_lat, goal_lat]) < 0, -1, 1).astype(jnp.int32)
+    return CameraView(x=x, visible=visible, bearing_side=bearing)
+
+
+def update_memory(prev_side, view: CameraView) -> Obs:
+    """Remember the side of the last sighting; `prev_side` None starts from the bearing."""
+    seen_side = jnp.where(view.x[jnp.array([1, 3])] < 0, -1, 1).astype(jnp.int32)
+    fallback = view.bearing_side if prev_side is None else prev_side
+    side = jnp.where(view.visible, seen_side, fallback)
+    return Obs(x=view.x, visible=view.visible, side=side)
