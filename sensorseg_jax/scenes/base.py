@@ -79,6 +79,30 @@ class Scene:
         return jax.vmap(lambda s, a: self.step(s, a, params))(states, primitives)
 
 
+def pooled_rejection(draw, accept, key, num: int, proposals: int):
+    """`num` iid draws of `draw(key)` conditioned on `accept(sample)`, `proposals` at a time.
+
+    Exactly the distribution of per-env rejection sampling, but without the vmapped
+    `while_loop` that makes every env wait for the unluckiest one: each round draws
+    a flat batch of candidates and keeps the accepted ones in order.
+    """
+    like = draw(key)
+    buf = jax.tree.map(lambda a: jnp.zeros((num,) + a.shape, a.dtype), like)
+
+    def body(carry):
+        k, buf, count = carry
+        k, sub = jax.random.split(k)
+        cands = jax.vmap(draw)(jax.random.split(sub, proposals))
+        ok = jax.vmap(accept)(cands)
+        pos = count + jnp.cumsum(ok) - 1
+        dst = jnp.where(ok & (pos < num), pos, num)  # index `num` is dropped
+        buf = jax.tree.map(lambda b, c: b.at[dst].set(c, mode="drop"), buf, cands)
+        return k, buf, count + jnp.sum(ok)
+
+    _, buf, _ = jax.lax.while_loop(lambda c: c[2] < num, body, (key, buf, jnp.int32(0)))
+    return buf
+
+
 def freeze_if_done(old: SceneState, new: SceneState) -> SceneState:
     """Keep terminal states absorbing (select per leaf)."""
     return jax.tree.map(lambda a, b: jnp.where(old.done, a, b), old, new)
@@ -89,4 +113,4 @@ def timeout_event(event, t, trial_ticks):
 
 
 __all__ = ["Scene", "SceneState", "RUNNING", "GOAL", "BALL_OUT", "ROBOT_OUT", "TIMEOUT",
-           "EVENT_NAMES", "freeze_if_done", "timeout_event", "static"]
+           "EVENT_NAMES", "freeze_if_done", "pooled_rejection", "timeout_event", "static"]

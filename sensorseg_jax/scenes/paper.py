@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from sensorseg_jax.params import ParamError, SoccerParams
 from sensorseg_jax.pytree import pytree_dataclass
 from sensorseg_jax.scenes.base import (BALL_OUT, GOAL, ROBOT_OUT, RUNNING, Scene, SceneState,
-                                       freeze_if_done, timeout_event)
+                                       freeze_if_done, pooled_rejection, timeout_event)
 from sensorseg_jax.sensing.camera import FEATURE_NAMES, FEATURE_RANGES, project_scene, update_memory
 
 # (left, right) wheel commands in units of max_speed.
@@ -159,6 +159,13 @@ class PaperScene(Scene):
         init = draw((key, self._draw_world(key, params)))
         _, world = jax.lax.while_loop(lambda c: ~self._acceptable(c[1], params, observed), draw, init)
         return self._state(world, None, RUNNING, 0, params)
+
+    def reset_batch(self, key, params: SoccerParams, num_envs: int, observed: bool = True) -> SceneState:
+        """`num_envs` starts from the same distribution as `reset`, sampled in flat pools."""
+        worlds = pooled_rejection(lambda k: self._draw_world(k, params),
+                                  lambda w: self._acceptable(w, params, observed),
+                                  key, num_envs, proposals=min(max(32 * num_envs, 4096), 1 << 18))
+        return jax.vmap(lambda w: self._state(w, None, RUNNING, 0, params))(worlds)
 
     # --- step ----------------------------------------------------------------------
     def _substep(self, world: SoccerWorld, command, params: SoccerParams) -> SoccerWorld:

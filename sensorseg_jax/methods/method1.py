@@ -1,0 +1,316 @@
+"""Method 1: action-based state space construction with concentration ellipsoids.
+
+The paper's "Algorithm for the first method", for any scene:
+  1. the target zone Z_T is the goal;
+  2. from random starts, a random primitive is repeated until Z_T is reached or
+     the fixed interval (`action_ticks`) expires (thousands of envs at once);
+  3. the start vectors of successes are stored with their primitive, skipping
+     starts already inside an earlier state;
+  4. one concentration ellipsoid per primitive -> the states S_k^a of stage k;
+  5. Z_T <- Z_T + the new states (overlaps: smallest Mahalanobis distance wins);
+  6. stop when a sample of observed vectors is almost covered, or a stage adds nothing.
+Search time = every tick simulated while building, summed over all envs.
+
+One stage is one pure function (`make_stage`): the Python driver `build` loops over
+stages with a progress bar; `make_build` scans the same function for `vmap` over seeds.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sensorseg_jax.learning.policy import Policy
+from sensorseg_jax.methods import ellipsoids as E
+from sensorseg_jax.params import ParamError, check_batch_size
+from sensorseg_jax.pytree import pytree_dataclass, static
+from sensorseg_jax.rollouts import GOAL_SCORED, REACHED, random_rollouts
+from sensorseg_jax.scenes.base import Scene
+from sensorseg_jax.sensing.obs import Obs, lost_code, num_lost_codes
+
+
+@pytree_dataclass
+class Method1Config:
+    action_ticks: int = 100                  # the fixed interval; 1 = the paper's fixed-length reference
+    coverage_threshold: float = 0.95         # stop when this share of observed vectors is in a state
+    ridge: float = 1e-3                      # covariance guard, in units of each feature's range
+    rollouts_per_stage: int = static(65536)
+    max_stages: int = static(12)
+    coverage_samples: int = static(16384)
+    min_points: int = static(20)             # fewer successes for a primitive -> no state
+    lost_rollouts: int = static(32768)       # rollouts that pick the action of each lost code
+
+    def validate(self) -> "Method1Config":
+        for name in ("rollouts_per_stage", "max_stages", "coverage_samples", "min_points", "lost_rollouts"):
+            check_batch_size(name, getattr(self, name))
+        if isinstance(self.action_ticks, (int, np.integer)) and self.action_ticks < 1:
+            raise ParamError(f"action_ticks={self.action_ticks} must be >= 1")
+        if isinstance(self.coverage_threshold, float) and not 0 < self.coverage_threshold <= 1:
+            raise ParamError(f"coverage_threshold={self.coverage_threshold} must be in (0, 1]")
+        return self
+
+
+@pytree_dataclass
+class BuildState:
+    """Everything the construction carries from stage to stage."""
+
+    ells: E.Ellipsoids          # K = max_stages * num_primitives slots; stage k fills k*A .. k*A+A-1
+    transitions: jnp.ndarray    # i32[K, K + 1]: successes from slot i ending in slot j (K = goal)
+    stage_ticks: jnp.ndarray    # i32[max_stages] ticks simulated per stage
+    stage_points: jnp.ndarray   # i32[max_stages, A] stored start vectors per primitive
+    coverage: jnp.ndarray       # f32[max_stages] coverage after each stage
+    num_stages: jnp.ndarray     # i32 stages that added at least one state
+    finished: jnp.ndarray       # bool
+
+
+NO_STAGE = 1 << 20
+
+
+@pytree_dataclass
+class HeldAction:
+    stage: jnp.ndarray      # i32 stage of the state the held action belongs to (NO_STAGE: none)
+    primitive: jnp.ndarray  # i32
+    ticks: jnp.ndarray      # i32 ticks it has been held
+
+
+@pytree_dataclass
+class Method1Policy(Policy):
+    """The policy the state transition graph implies.
+
+    In a state of stage k the robot repeats that state's primitive until it enters
+    a state of a lower stage (the paper's footnote on Fig. 3), or for at most the
+    construction interval `action_ticks` (beyond it the construction promised
+    nothing), then decides again. Deciding: an observed vector takes the action of
+    the state that owns it; a vector inside no ellipsoid takes the nearest one
+    (smallest Mahalanobis distance). With the ball or the goal out of view the held
+    action goes on (as in construction, where lost frames are simply outside Z_T);
+    a decision without a view takes the action of its lost code (which side each
+    object was lost to): the primitive that most often led into a constructed
+    state in one action during construction. With action_ticks = 1 this is the
+    fixed-length reference: a decision every tick.
+    """
+
+    ells: E.Ellipsoids
+    actions: jnp.ndarray        # i32[K] primitive of each slot
+    lost_actions: jnp.ndarray   # i32[3**k] primitive of each lost code
+    action_ticks: jnp.ndarray   # i32 the construction interval
+
+    def init(self, obs: Obs):
+        return HeldAction(stage=jnp.int32(NO_STAGE), primitive=jnp.int32(0), ticks=jnp.int32(self.action_ticks))
+
+    def act(self, carry: HeldAction, obs: Obs, key):
+        slot, inside = E.classify(self.ells, obs.x)
+        stage = self.ells.rank[slot]
+        closer = obs.observed & inside & (stage < carry.stage)
+        decide = closer | (carry.ticks >= self.action_ticks)
+        chosen = jnp.where(obs.observed, self.actions[slot], self.lost_actions[lost_code(obs)])
+        primitive = jnp.where(decide, chosen, carry.primitive).astype(jnp.int32)
+        held = HeldAction(stage=jnp.where(decide, jnp.where(obs.observed, stage, NO_STAGE), carry.stage),
+                          primitive=primitive, ticks=jnp.where(decide, 1, carry.ticks + 1))
+        return primitive, held
+
+    def state_of(self, obs: Obs):
+        """State index: a slot for observed vectors, K + lost code otherwise."""
+        slot, _ = E.classify(self.ells, obs.x)
+        return jnp.where(obs.observed, slot, self.ells.active.shape[0] + lost_code(obs))
+
+
+def in_zone(obs: Obs, ells: E.Ellipsoids):
+    """The target zone Z_T (besides the goal): an observed vector inside some state."""
+    return obs.observed & E.inside_any(ells, obs.x)
+
+
+def _slot_layout(config: Method1Config, num_primitives: int):
+    slots = config.max_stages * num_primitives
+    return slots, np.repeat(np.arange(1, config.max_stages + 1), num_primitives), \
+        np.tile(np.arange(num_primitives), config.max_stages)
+
+
+def init_build(scene: Scene, config: Method1Config) -> BuildState:
+    slots, slot_stage, _ = _slot_layout(config, scene.num_primitives)
+    return BuildState(
+        ells=E.empty(slots, scene.obs_dim).replace(rank=jnp.asarray(slot_stage, jnp.int32)),
+        transitions=jnp.zeros((slots, slots + 1), jnp.int32),
+        stage_ticks=jnp.zeros(config.max_stages, jnp.int32),
+        stage_points=jnp.zeros((config.max_stages, scene.num_primitives), jnp.int32),
+        coverage=jnp.zeros(config.max_stages, jnp.float32),
+        num_stages=jnp.int32(0), finished=jnp.bool_(False))
+
+
+def coverage_sample(scene: Scene, params, config: Method1Config, key):
+    """Observed vectors of random starts: the sample coverage is measured on."""
+    return scene.reset_batch(key, params, config.coverage_samples).obs.x
+
+
+def make_stage(scene: Scene, params, config: Method1Config):
+    """One stage of construction as a pure function (BuildState, key, cover_x) -> BuildState."""
+    A = scene.num_primitives
+    scale = jnp.asarray(scene.feature_scale)
+
+    def stage(bs: BuildState, key, cover_x, zone: E.Ellipsoids | None = None) -> BuildState:
+        """`zone`: the current states, possibly `compact`ed (it is checked every tick)."""
+        zone = bs.ells if zone is None else zone
+        k = jnp.minimum(bs.num_stages, config.max_stages - 1)
+        limit = jnp.where(bs.finished, 0, config.action_ticks)
+        res, prims, keep = random_rollouts(scene, params, key, config.rollouts_per_stage, limit,
+                                           stop_fn=in_zone, stop_args=zone, start_filter=in_zone)
+        success = res.success & keep & res.start_obs.observed & ~bs.finished
+
+        def fit_action(a):
+            return E.fit(res.start_obs.x, success & (prims == a), scale, config.ridge, config.min_points)
+
+        mean, cov, whiten, ok = jax.vmap(fit_action)(jnp.arange(A))
+        base = k * A
+        new = E.Ellipsoids(
+            mean=jax.lax.dynamic_update_slice(bs.ells.mean, mean, (base, 0)),
+            cov=jax.lax.dynamic_update_slice(bs.ells.cov, cov, (base, 0, 0)),
+            whiten=jax.lax.dynamic_update_slice(bs.ells.whiten, whiten, (base, 0, 0)),
+            active=jax.lax.dynamic_update_slice(bs.ells.active, ok, (base,)),
+            rank=bs.ells.rank)
+        added = jnp.any(ok)
+        # Transition graph: where each success of a new state ended (an old slot, or the goal).
+        slots = bs.ells.active.shape[0]
+        end_slot, _ = E.classify_batch(bs.ells, res.final.obs.x)
+        dest = jnp.where(res.outcome == REACHED, end_slot, slots)
+        src = base + prims
+        counted = success & ok[prims] & ((res.outcome == REACHED) | (res.outcome == GOAL_SCORED))
+        trans = bs.transitions.at[src, dest].add(counted.astype(jnp.int32))
+        ells = jax.tree.map(lambda a, b: jnp.where(added, a, b), new, bs.ells)
+        cover = jnp.mean(E.inside_any_batch(ells, cover_x))
+        points = jax.vmap(lambda a: jnp.sum(success & (prims == a)))(jnp.arange(A)).astype(jnp.int32)
+        record = ~bs.finished
+        return BuildState(
+            ells=ells,
+            transitions=jnp.where(added, trans, bs.transitions),
+            stage_ticks=bs.stage_ticks.at[k].set(jnp.where(record, jnp.sum(res.ticks), bs.stage_ticks[k])),
+            stage_points=bs.stage_points.at[k].set(jnp.where(record, points, bs.stage_points[k])),
+            coverage=bs.coverage.at[k].set(jnp.where(record & added, cover, bs.coverage[k])),
+            num_stages=bs.num_stages + (record & added).astype(jnp.int32),
+            finished=bs.finished | ~added | (cover >= config.coverage_threshold)
+            | (bs.num_stages + 1 >= config.max_stages))
+
+    return stage
+
+
+def make_lost_actions(scene: Scene, params, config: Method1Config):
+    """For each lost code, the primitive that most often reaches a state in one action.
+
+    Starts anywhere (ball and/or goal possibly out of view); only starts with a
+    non-zero lost code are run. Returns (lost_actions, success counts, tries, ticks).
+    """
+    codes = num_lost_codes(scene.num_objects)
+    A = scene.num_primitives
+
+    def lost(ells: E.Ellipsoids, key):
+        def is_observed(obs, _):
+            return obs.observed
+
+        res, prims, keep = random_rollouts(scene, params, key, config.lost_rollouts, config.action_ticks,
+                                           stop_fn=in_zone, stop_args=ells, observed=False,
+                                           start_filter=is_observed)
+        code = jax.vmap(lost_code)(res.start_obs)
+        idx = code * A + prims
+        tries = jax.ops.segment_sum(keep.astype(jnp.int32), idx, codes * A).reshape(codes, A)
+        wins = jax.ops.segment_sum((keep & res.success).astype(jnp.int32), idx, codes * A).reshape(codes, A)
+        rate = wins / jnp.maximum(tries, 1)
+        overall = jnp.argmax(jnp.sum(wins, 0) / jnp.maximum(jnp.sum(tries, 0), 1))
+        actions = jnp.where(jnp.sum(wins, 1) > 0, jnp.argmax(rate, 1), overall).astype(jnp.int32)
+        return actions, wins, tries, jnp.sum(res.ticks)
+
+    return lost
+
+
+@pytree_dataclass
+class Method1Result:
+    build: BuildState
+    policy: Method1Policy
+    lost_wins: jnp.ndarray
+    lost_tries: jnp.ndarray
+    lost_ticks: jnp.ndarray
+
+
+def _finish(scene, config, bs: BuildState, lost_out) -> Method1Result:
+    _, _, slot_action = _slot_layout(config, scene.num_primitives)
+    lost_actions, wins, tries, lticks = lost_out
+    policy = Method1Policy(ells=bs.ells, actions=jnp.asarray(slot_action, jnp.int32), lost_actions=lost_actions,
+                           action_ticks=jnp.asarray(config.action_ticks, jnp.int32))
+    return Method1Result(build=bs, policy=policy, lost_wins=wins, lost_tries=tries, lost_ticks=lticks)
+
+
+def build(scene: Scene, params, config: Method1Config, key, progress: bool = True) -> Method1Result:
+    """Construct the state space stage by stage (a jitted stage per step, with a progress bar)."""
+    config.validate()
+    from tqdm.auto import tqdm
+
+    k_cover, k_stages, k_lost = jax.random.split(key, 3)
+    cover_x = jax.jit(lambda k: coverage_sample(scene, params, config, k))(k_cover)
+    stage = jax.jit(make_stage(scene, params, config))
+    bs = init_build(scene, config)
+    bar = tqdm(total=config.max_stages, desc=f"method 1 ({config.action_ticks}-tick actions)",
+               unit="stage", disable=not progress, leave=False)
+    for k in jax.random.split(k_stages, config.max_stages):
+        size = 1 << max(int(bs.ells.active.sum()) - 1, 0).bit_length()  # next power of two
+        bs = stage(bs, k, cover_x, E.compact(bs.ells, size))
+        bar.update(1)
+        bar.set_postfix(states=int(bs.ells.active.sum()), coverage=f"{float(bs.coverage[max(int(bs.num_stages) - 1, 0)]):.3f}")
+        if bool(bs.finished):
+            break
+    bar.close()
+    size = 1 << max(int(bs.ells.active.sum()) - 1, 0).bit_length()
+    lost_out = jax.jit(make_lost_actions(scene, params, config))(E.compact(bs.ells, size), k_lost)
+    return _finish(scene, config, bs, lost_out)
+
+
+def make_build(scene: Scene, params, config: Method1Config):
+    """A jittable `build(key) -> Method1Result` (stages scanned), for `vmap` over seeds."""
+    stage = make_stage(scene, params, config)
+    lost = make_lost_actions(scene, params, config)
+
+    def build_fn(key):
+        k_cover, k_stages, k_lost = jax.random.split(key, 3)
+        cover_x = coverage_sample(scene, params, config, k_cover)
+        bs, _ = jax.lax.scan(lambda b, k: (stage(b, k, cover_x), None), init_build(scene, config),
+                             jax.random.split(k_stages, config.max_stages))
+        return _finish(scene, config, bs, lost(bs.ells, k_lost))
+
+    return build_fn
+
+
+def summary(scene: Scene, config: Method1Config, result: Method1Result) -> dict[str, Any]:
+    """Plain-Python summary for results.json."""
+    bs = result.build
+    _, slot_stage, slot_action = _slot_layout(config, scene.num_primitives)
+    active = np.asarray(bs.ells.active)
+    n_stages = int(bs.num_stages)
+    trans = np.asarray(bs.transitions)
+    slots = active.size
+    states = []
+    for j in np.flatnonzero(active):
+        row = trans[j]
+        to_stage = {}
+        for dest, count in enumerate(row):
+            if count:
+                key = "goal" if dest == slots else f"stage_{slot_stage[dest]}"
+                to_stage[key] = to_stage.get(key, 0) + int(count)
+        states.append({"slot": int(j), "stage": int(slot_stage[j]),
+                       "action": scene.primitive_names[slot_action[j]],
+                       "mean": np.asarray(bs.ells.mean[j]).tolist(), "cov": np.asarray(bs.ells.cov[j]).tolist(),
+                       "leads_to": to_stage})
+    per_stage = [int(active[s * scene.num_primitives:(s + 1) * scene.num_primitives].sum())
+                 for s in range(n_stages)]
+    build_ticks = int(np.asarray(bs.stage_ticks, np.int64).sum())
+    lost_ticks = int(result.lost_ticks)
+    return {
+        "num_states": int(active.sum()),
+        "states_per_stage": per_stage,
+        "coverage_per_stage": [float(c) for c in np.asarray(bs.coverage)[:n_stages]],
+        "coverage": float(np.asarray(bs.coverage)[n_stages - 1]) if n_stages else 0.0,
+        "search_ticks": build_ticks + lost_ticks,
+        "build_ticks_per_stage": [int(t) for t in np.asarray(bs.stage_ticks)[:max(n_stages, 1)]],
+        "lost_search_ticks": lost_ticks,
+        "stored_vectors_per_stage": np.asarray(bs.stage_points)[:n_stages].tolist(),
+        "lost_actions": [scene.primitive_names[a] for a in np.asarray(result.policy.lost_actions)],
+        "states": states,
+    }
