@@ -1,0 +1,171 @@
+"""Table 1 of the paper, reproduced: hand-designed Q-learning vs method 1 vs fixed action length.
+
+    python -m experiments.table1 [--scene paper] [--seed 0] [--trials 5000] [--smoke] [--out DIR]
+
+Rows (all evaluated on the same `--trials` starts drawn from `--seed`):
+  previous_work  the 3^5 hand-designed grid + Q-learning (Asada et al. 1995a)
+  proposed       method 1, actions repeated until the target zone (up to action_ticks)
+  fixed_length   method 1 with a fixed action length of one 33 ms tick
+Each finished row is saved under DIR/rows/ at once; a rerun with the same settings
+reuses it (so a killed run resumes), `--fresh` recomputes everything.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from experiments.common import base_parser, finish
+from sensorseg_jax.learning import evaluation as ev
+from sensorseg_jax.learning import qlearning as QL
+from sensorseg_jax.methods import grid as G
+from sensorseg_jax.methods import method1 as M
+from sensorseg_jax.plotting.states import table1_figure
+from sensorseg_jax.results import to_jsonable, write_json_atomic
+from sensorseg_jax.scenes import make_scene
+
+PAPER = {
+    "previous_work": {"num_states": 243, "search_ticks": 500_000_000, "success_rate": 0.774},
+    "proposed": {"num_states": 33, "search_ticks": 41_000_000, "success_rate": 0.833},
+    # The paper gives no figures for this row, only "about half" of the previous work's
+    # states and search time and a success rate "not improved" over 77.4 %.
+    "fixed_length": {"num_states": 121, "search_ticks": 250_000_000, "success_rate": None,
+                     "note": "about half of 243 states and of 500M ticks; success not better than 77.4 %"},
+}
+METHODS = ("previous_work", "proposed", "fixed_length")
+
+
+@dataclasses.dataclass(frozen=True)
+class Table1Config:
+    scene: str = "paper"
+    trials: int = 5000
+    val_trials: int = 1000
+    proposed: M.Method1Config = M.Method1Config()
+    fixed_length: M.Method1Config = M.Method1Config(action_ticks=1, max_stages=30)
+    previous_work: QL.QConfig = QL.QConfig()
+
+    @staticmethod
+    def smoke(scene: str = "paper", trials: int = 200) -> "Table1Config":
+        m1 = M.Method1Config(rollouts_per_stage=2048, max_stages=3, coverage_samples=1024, lost_rollouts=1024)
+        return Table1Config(
+            scene=scene, trials=trials, val_trials=100, proposed=m1,
+            fixed_length=dataclasses.replace(m1, action_ticks=1),
+            previous_work=QL.QConfig(num_envs=256, chunk_ticks=50, pool_size=512, budget_ticks=256 * 50 * 2,
+                                     eval_every_ticks=256 * 50))
+
+
+def starts_digest(starts) -> str:
+    leaves = [np.asarray(x) for x in jax.tree.leaves(starts)]
+    h = hashlib.sha256()
+    for leaf in leaves:
+        h.update(leaf.tobytes())
+    return h.hexdigest()[:16]
+
+
+def run_previous_work(scene, params, cfg: Table1Config, key, starts, val_starts, progress):
+    th = G.GridThresholds.thirds()
+    policy_of = lambda q: G.GridQPolicy(thresholds=th, q=q)  # noqa: E731
+    validate = lambda pol: ev.evaluate(scene, params, val_starts, pol)["success_rate"]  # noqa: E731
+    q, log = QL.train(scene, params, lambda o: G.grid_state(th, o), G.NUM_STATES, policy_of,
+                      cfg.previous_work, key, validate, progress)
+    result = ev.evaluate(scene, params, starts, policy_of(q))
+    return {"num_states": G.NUM_OBSERVED_STATES, "num_states_with_lost": G.NUM_STATES,
+            "search_ticks": log["search_ticks"], **result, "learning": log}
+
+
+def run_method1(scene, params, m1cfg: M.Method1Config, key, starts, progress):
+    built = M.build(scene, params, m1cfg, key, progress)
+    summary = M.summary(scene, m1cfg, built)
+    result = ev.evaluate(scene, params, starts, built.policy)
+    return {"num_states": summary["num_states"], "search_ticks": summary["search_ticks"], **result,
+            "construction": {k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")}}
+
+
+def fingerprint(method: str, cfg: Table1Config, seed: int) -> str:
+    blob = json.dumps(to_jsonable({"method": method, "cfg": cfg, "seed": seed}), sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progress: bool = True):
+    """Run (or reload) every row; each finished row is written at once."""
+    from tqdm.auto import tqdm
+
+    scene = make_scene(cfg.scene)
+    params = scene.default_params().validate()
+    starts = ev.make_starts(scene, params, cfg.trials, seed)
+    val_starts = ev.make_starts(scene, params, cfg.val_trials, seed + 1_000_003)
+    digest = starts_digest(starts)
+    rows = []
+    bar = tqdm(METHODS, desc="Table 1", unit="row", disable=not progress)
+    for i, method in enumerate(bar):
+        bar.set_postfix(row=method)
+        path = out / "rows" / f"{method}.json"
+        fp = fingerprint(method, cfg, seed)
+        if not fresh and path.exists():
+            saved = json.loads(path.read_text())
+            if saved.get("fingerprint") == fp:
+                rows.append(saved)
+                continue
+        t0 = time.perf_counter()
+        key = jax.random.fold_in(jax.random.PRNGKey(seed), i)
+        if method == "previous_work":
+            row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
+        else:
+            row = run_method1(scene, params, getattr(cfg, method), key, starts, progress)
+        row = {"method": method, **row, "wall_seconds": time.perf_counter() - t0,
+               "starts_digest": digest, "fingerprint": fp}
+        write_json_atomic(path, row)
+        rows.append(json.loads(json.dumps(to_jsonable(row))))
+    return rows
+
+
+def markdown(rows, meta: str) -> str:
+    lines = ["| system | states (ours / paper) | search ticks (ours / paper) | success % (ours, 95% CI / paper) |",
+             "|---|---|---|---|"]
+    for r in rows:
+        p = PAPER[r["method"]]
+        paper_rate = "—" if p["success_rate"] is None else f"{100 * p['success_rate']:.1f}"
+        if r["method"] == "fixed_length":
+            paper_states, paper_ticks, paper_rate = "≈121 (about half)", "≈250M (about half)", "≤ 77.4"
+        else:
+            paper_states, paper_ticks = str(p["num_states"]), f"{p['search_ticks'] / 1e6:.0f}M"
+        lo, hi = r["success_ci95"]
+        lines.append(f"| {r['method']} | {r['num_states']} / {paper_states} | "
+                     f"{r['search_ticks'] / 1e6:.1f}M / {paper_ticks} | "
+                     f"{100 * r['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] / {paper_rate} |")
+    return "\n".join(lines) + f"\n\n{meta}\n"
+
+
+def main(argv=None):
+    parser = base_parser("table1", __doc__.split("\n\n")[0])
+    parser.add_argument("--scene", default="paper", help="scene engine (see sensorseg_jax.scenes.scene_names())")
+    parser.add_argument("--trials", type=int, default=None, help="evaluation trials per row (default 5000; 200 with --smoke)")
+    parser.add_argument("--fresh", action="store_true", help="recompute rows even if saved ones match")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
+    cfg = Table1Config.smoke(args.scene) if args.smoke else Table1Config(scene=args.scene)
+    if args.trials is not None:
+        cfg = dataclasses.replace(cfg, trials=args.trials)
+    rows = run_rows(cfg, args.seed, args.out, args.fresh, not args.no_progress)
+    args.out.mkdir(parents=True, exist_ok=True)
+    table1_figure(rows, PAPER, args.out / "table1.png")
+    total = time.perf_counter() - started
+    payload = {"rows": rows, "paper": PAPER, "config": cfg, "seed": args.seed, "smoke": args.smoke,
+               "total_wall_seconds": total}
+    path = finish(args.out, payload, started)
+    meta = json.loads(path.read_text())
+    (args.out / "table1.md").write_text(markdown(rows, f"Scene `{cfg.scene}`, seed {args.seed}, {cfg.trials} trials "
+                                        f"per row, {total:.0f} s wall on {meta['device']['kind']} "
+                                        f"({meta['device']['cpu_count']} CPUs), commit {meta['commit']}."))
+    print((args.out / "table1.md").read_text())
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

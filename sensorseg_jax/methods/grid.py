@@ -1,0 +1,68 @@
+"""The previous work's hand-designed state space (Asada et al. 1995a) and its Q policy.
+
+Ball: position {left, centre, right} x size {small, medium, large} = 9 cells, plus
+lost-left and lost-right = 11. Goal: position x size x orientation = 27 cells, plus
+lost-left and lost-right = 29. State = ball cell * 29 + goal cell: 319 states,
+243 = 3^5 of them with ball and goal observed. Thresholds at thirds of each
+feature's nominal range (`sensing.camera.FEATURE_RANGES`).
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from sensorseg_jax.learning.policy import Hold, Policy, fresh_hold, hold_until_state_changes
+from sensorseg_jax.pytree import pytree_dataclass
+from sensorseg_jax.sensing.camera import FEATURE_RANGES
+from sensorseg_jax.sensing.obs import Obs
+
+BALL_CELLS, GOAL_CELLS = 11, 29
+NUM_STATES = BALL_CELLS * GOAL_CELLS
+NUM_OBSERVED_STATES = 3 ** 5
+
+
+def _thirds(lo, hi):
+    return (lo + (hi - lo) / 3.0, lo + 2.0 * (hi - lo) / 3.0)
+
+
+@pytree_dataclass
+class GridThresholds:
+    """Two cut points per feature x1..x5 (a sweepable pytree)."""
+
+    cuts: jnp.ndarray = None  # f32[5, 2]
+
+    @staticmethod
+    def thirds() -> "GridThresholds":
+        return GridThresholds(cuts=jnp.array([_thirds(lo, hi) for lo, hi in FEATURE_RANGES], jnp.float32))
+
+
+def _level(value, cuts):
+    return (value >= cuts[0]).astype(jnp.int32) + (value >= cuts[1]).astype(jnp.int32)
+
+
+def grid_state(th: GridThresholds, obs: Obs):
+    """The hand-designed state index of one observation."""
+    lv = [_level(obs.x[i], th.cuts[i]) for i in range(5)]
+    ball = jnp.where(obs.visible[0], lv[1] * 3 + lv[0], jnp.where(obs.side[0] < 0, 9, 10))
+    goal = jnp.where(obs.visible[1], (lv[3] * 3 + lv[2]) * 3 + lv[4], jnp.where(obs.side[1] < 0, 27, 28))
+    return (ball * GOAL_CELLS + goal).astype(jnp.int32)
+
+
+def observed_states() -> np.ndarray:
+    """Indices of the 243 states with ball and goal observed."""
+    return np.array([b * GOAL_CELLS + g for b in range(9) for g in range(27)])
+
+
+@pytree_dataclass
+class GridQPolicy(Policy):
+    """Greedy on Q over the hand-designed states, each action held until the state changes."""
+
+    thresholds: GridThresholds
+    q: jnp.ndarray  # f32[NUM_STATES, A]
+
+    def init(self, obs):
+        return fresh_hold()
+
+    def act(self, carry: Hold, obs: Obs, key):
+        s = grid_state(self.thresholds, obs)
+        return hold_until_state_changes(carry, s, lambda st: jnp.argmax(self.q[st]))
