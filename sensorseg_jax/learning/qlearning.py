@@ -38,11 +38,11 @@ class QConfig:
     gamma: float = 0.9
     epsilon: float = 0.1                    # random primitive this often, else greedy
     max_action_ticks: int = 100             # an action that has not changed the state ends here
-    num_envs: int = static(4096)
+    num_envs: int = static(16384)
     chunk_ticks: int = static(250)
     pool_size: int = static(16384)          # fresh starts drawn per chunk
     budget_ticks: int = static(500_000_000)
-    eval_every_ticks: int = static(20_000_000)
+    eval_every_ticks: int = static(25_000_000)
     val_trials: int = static(1000)
     patience: int = static(3)
     tolerance: float = static(0.01)
@@ -102,7 +102,7 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
         return QCarry(states=states, state=s, primitive=prim, held=jnp.zeros_like(s), q=q, key=key,
                       transitions=jnp.int32(0), goals=jnp.int32(0))
 
-    def tick(c: QCarry, pool: SceneState, key):
+    def tick(c: QCarry, pool: SceneState, pool_s, key):
         k_pick, k_act = jax.random.split(key)
         states = scene.step_batch(c.states, c.primitive, params)
         held = c.held + 1
@@ -117,7 +117,7 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
         fresh = jax.tree.map(lambda p: p[pick], pool)
         states = jax.tree.map(lambda f, s: jnp.where(done.reshape(done.shape + (1,) * (s.ndim - 1)), f, s),
                               fresh, states)
-        s_now = jnp.where(done, classify_batch(states.obs), s_next)
+        s_now = jnp.where(done, pool_s[pick], s_next)
         new_prim = epsilon_greedy(k_act, q, s_now, config.epsilon)
         return QCarry(states=states, state=jnp.where(ended, s_now, c.state),
                       primitive=jnp.where(ended, new_prim, c.primitive), held=jnp.where(ended, 0, held),
@@ -127,7 +127,8 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
     def chunk(c: QCarry) -> QCarry:
         key, k_pool, k_ticks = jax.random.split(c.key, 3)
         pool = scene.reset_batch(k_pool, params, config.pool_size)
-        c, _ = jax.lax.scan(lambda cc, k: (tick(cc, pool, k), None), c,
+        pool_s = classify_batch(pool.obs)
+        c, _ = jax.lax.scan(lambda cc, k: (tick(cc, pool, pool_s, k), None), c,
                             jax.random.split(k_ticks, config.chunk_ticks))
         return c.replace(key=key)
 
