@@ -1,0 +1,117 @@
+"""Env-ticks per second of the paper scene with the camera model: jitted JAX vs vectorised NumPy.
+
+    python -m benchmarks.throughput [--out results/throughput] [--smoke]
+
+JAX: one jitted `lax.scan` of `ticks` batched steps over B envs from random observed
+starts, a random primitive per env and tick (drawn before the timed call, the same
+for both engines). Compile time is measured apart (ahead-of-time `lower().compile()`)
+and excluded; the best of `repeats` timed calls is reported next to the median.
+NumPy: `benchmarks.numpy_step` on the same starts and primitives, in the same run.
+Terminal envs stay in the batch (frozen, still computed, as in every batched rollout);
+`running_fraction_end` says how many were still running after the scan.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.numpy_step import NumpyPaperStep, from_jax_state
+from sensorseg_jax.results import run_metadata, write_json_atomic
+from sensorseg_jax.scenes import RUNNING, make_scene
+
+BATCHES = (1024, 4096, 16384)
+
+
+def _time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), float(np.median(times))
+
+
+def bench_jax(scene, params, starts, prims, repeats):
+    def run(states, prims):
+        final, _ = jax.lax.scan(lambda s, a: (scene.step_batch(s, a, params), None), states, prims)
+        return final
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(run).lower(starts, prims).compile()
+    compile_s = time.perf_counter() - t0
+    final = jax.block_until_ready(compiled(starts, prims))  # warm-up call
+    best, median = _time(lambda: jax.block_until_ready(compiled(starts, prims)), repeats)
+    ticks, num_envs = prims.shape
+    return dict(ticks_per_s=ticks * num_envs / best, ticks_per_s_median=ticks * num_envs / median,
+                seconds_per_call=best, compile_s=compile_s, ticks_per_call=ticks,
+                running_fraction_end=float(jnp.mean(final.event == RUNNING)))
+
+
+def bench_numpy(params, starts, prims, repeats):
+    stepper = NumpyPaperStep(params, dtype=np.float32)
+    state0 = from_jax_state(starts, np.float32)
+
+    def run():
+        s = state0
+        for a in prims:
+            s = stepper.step(s, a)
+        return s
+
+    best, median = _time(run, repeats)
+    ticks, num_envs = prims.shape
+    return dict(ticks_per_s=ticks * num_envs / best, ticks_per_s_median=ticks * num_envs / median,
+                seconds_per_call=best, ticks_per_call=ticks)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.throughput", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("results") / "throughput")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--smoke", action="store_true", help="tiny batches and few ticks (for tests)")
+    parser.add_argument("--ticks", type=int, default=100, help="ticks per timed JAX call")
+    parser.add_argument("--numpy-ticks", type=int, default=20, help="ticks per timed NumPy call")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args(argv)
+    batches = (64, 256) if args.smoke else BATCHES
+    ticks, np_ticks, repeats = (5, 3, 2) if args.smoke else (args.ticks, args.numpy_ticks, args.repeats)
+
+    started = time.perf_counter()
+    scene = make_scene("paper")
+    params = scene.default_params().validate()
+    key = jax.random.PRNGKey(args.seed)
+    per_b = {}
+    for num_envs in batches:
+        k_reset, k_prim = jax.random.split(jax.random.fold_in(key, num_envs))
+        t0 = time.perf_counter()
+        starts = jax.block_until_ready(jax.jit(lambda k: scene.reset_batch(k, params, num_envs))(k_reset))
+        reset_s = time.perf_counter() - t0
+        prims = jax.random.randint(k_prim, (ticks, num_envs), 0, scene.num_primitives, jnp.int32)
+        j = bench_jax(scene, params, starts, prims, repeats)
+        n = bench_numpy(params, starts, np.asarray(prims[:np_ticks]), max(1, repeats // 2))
+        per_b[str(num_envs)] = dict(num_envs=num_envs, jax=j, numpy=n, reset_with_compile_s=reset_s,
+                                    ratio_vs_numpy=j["ticks_per_s"] / n["ticks_per_s"])
+        print(f"B={num_envs:6d}  jax {j['ticks_per_s'] / 1e6:7.2f} M ticks/s (compile {j['compile_s']:.1f} s)"
+              f"  numpy {n['ticks_per_s'] / 1e6:6.2f} M ticks/s  ratio {per_b[str(num_envs)]['ratio_vs_numpy']:.1f}x",
+              flush=True)
+
+    payload = dict(
+        benchmark="throughput", scene="paper", camera_model=True, smoke=args.smoke, seed=args.seed,
+        batches=list(batches), per_B=per_b,
+        ratio_vs_numpy={b: e["ratio_vs_numpy"] for b, e in per_b.items()},
+        jax_ticks_per_s={b: e["jax"]["ticks_per_s"] for b, e in per_b.items()},
+        numpy_ticks_per_s={b: e["numpy"]["ticks_per_s"] for b, e in per_b.items()},
+        substeps=params.substeps, total_wall_seconds=time.perf_counter() - started)
+    payload.update(run_metadata())
+    path = write_json_atomic(args.out / "results.json", payload)
+    print(f"wrote {path}")
+    return payload
+
+
+if __name__ == "__main__":
+    main()
