@@ -71,43 +71,52 @@ NO_STAGE = 1 << 20
 @pytree_dataclass
 class HeldAction:
     stage: jnp.ndarray      # i32 stage of the state the held action belongs to (NO_STAGE: none)
+    slot: jnp.ndarray       # i32 that state's slot
     primitive: jnp.ndarray  # i32
     ticks: jnp.ndarray      # i32 ticks it has been held
 
 
 @pytree_dataclass
 class Method1Policy(Policy):
-    """The policy the state transition graph implies.
+    """The policy the state space implies: classify x, repeat its state's primitive.
 
-    In a state of stage k the robot repeats that state's primitive until it enters
-    a state of a lower stage (the paper's footnote on Fig. 3), or for at most the
-    construction interval `action_ticks` (beyond it the construction promised
-    nothing), then decides again. Deciding: an observed vector takes the action of
-    the state that owns it; a vector inside no ellipsoid takes the nearest one
-    (smallest Mahalanobis distance). With the ball or the goal out of view the held
-    action goes on (as in construction, where lost frames are simply outside Z_T);
-    a decision without a view takes the action of its lost code (which side each
-    object was lost to): the primitive that most often led into a constructed
-    state in one action during construction. With action_ticks = 1 this is the
-    fixed-length reference: a decision every tick.
+    `switch_on="state_change"` (default, the paper's definition of an action): the
+    primitive is repeated until the state that owns x changes. `"lower_stage"` (the
+    footnote to Fig. 3, kept as an ablation): it is repeated until x enters a state
+    of a lower stage. Either way an action lasts at most the construction interval
+    `action_ticks` (beyond it the construction promised nothing); with
+    action_ticks = 1 a decision is made every tick (the fixed-length reference).
+    Deciding: an observed vector takes the action of the state that owns it (lowest
+    stage, then smallest Mahalanobis distance); a vector inside no ellipsoid takes
+    the nearest one. With the ball or the goal out of view the held action goes on
+    (as in construction, where lost frames are simply outside Z_T); a decision
+    without a view takes the action of its lost code (which side each object was
+    lost to): the primitive that most often led into a constructed state in one
+    action during construction.
     """
 
     ells: E.Ellipsoids
     actions: jnp.ndarray        # i32[K] primitive of each slot
     lost_actions: jnp.ndarray   # i32[3**k] primitive of each lost code
     action_ticks: jnp.ndarray   # i32 the construction interval
+    switch_on: str = static("state_change")  # or "lower_stage" (the footnote to Fig. 3)
 
     def init(self, obs: Obs):
-        return HeldAction(stage=jnp.int32(NO_STAGE), primitive=jnp.int32(0), ticks=jnp.int32(self.action_ticks))
+        return HeldAction(stage=jnp.int32(NO_STAGE), slot=jnp.int32(-1), primitive=jnp.int32(0),
+                          ticks=jnp.int32(self.action_ticks))
 
     def act(self, carry: HeldAction, obs: Obs, key):
         slot, inside = E.classify(self.ells, obs.x)
         stage = self.ells.rank[slot]
-        closer = obs.observed & inside & (stage < carry.stage)
-        decide = closer | (carry.ticks >= self.action_ticks)
+        if self.switch_on == "lower_stage":
+            arrived = obs.observed & inside & (stage < carry.stage)
+        else:
+            arrived = obs.observed & ((slot != carry.slot) | (carry.stage == NO_STAGE))
+        decide = arrived | (carry.ticks >= self.action_ticks)
         chosen = jnp.where(obs.observed, self.actions[slot], self.lost_actions[lost_code(obs)])
         primitive = jnp.where(decide, chosen, carry.primitive).astype(jnp.int32)
         held = HeldAction(stage=jnp.where(decide, jnp.where(obs.observed, stage, NO_STAGE), carry.stage),
+                          slot=jnp.where(decide, slot, carry.slot),
                           primitive=primitive, ticks=jnp.where(decide, 1, carry.ticks + 1))
         return primitive, held
 

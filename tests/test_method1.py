@@ -1,0 +1,98 @@
+"""Method 1 on the toy world (Simulation I): stage structure, determinism, policy."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sensorseg_jax.learning import evaluation as ev
+from sensorseg_jax.methods import method1 as M
+from sensorseg_jax.params import GridParams, ParamError
+from sensorseg_jax.scenes import make_scene
+
+SCENE = make_scene("gridworld")
+PARAMS = GridParams()
+CFG = M.Method1Config(action_ticks=100, rollouts_per_stage=8192, coverage_samples=4096, max_stages=4,
+                      lost_rollouts=16)
+
+
+@pytest.fixture(scope="module")
+def built():
+    return M.build(SCENE, PARAMS, CFG, jax.random.PRNGKey(0), progress=False)
+
+
+def stage_states(result, stage):
+    ells = result.policy.ells
+    keep = np.asarray(ells.active) & (np.asarray(ells.rank) == stage)
+    return [(SCENE.primitive_names[int(a)], np.asarray(ells.mean[j]))
+            for j, a in zip(np.flatnonzero(keep), np.asarray(result.policy.actions)[keep])]
+
+
+def test_stage_one_states_lie_on_the_side_their_action_points_from(built):
+    centre = PARAMS.size / 2
+    states = stage_states(built, 1)
+    assert sorted(a for a, _ in states) == ["down", "left", "right", "up"]
+    for action, (x, y) in states:
+        side = {"up": centre - y, "down": y - centre, "right": centre - x, "left": x - centre}[action]
+        across = abs(x - centre) if action in ("up", "down") else abs(y - centre)
+        assert side > 2 * PARAMS.goal_radius, (action, x, y)   # moving `action` heads to the goal
+        assert across < PARAMS.goal_radius                     # in the goal's band
+
+
+def test_later_stages_lead_to_earlier_ones(built):
+    trans = np.asarray(built.build.transitions)
+    rank = np.asarray(built.policy.ells.rank)
+    active = np.asarray(built.policy.ells.active)
+    slots = active.size
+    for j in np.flatnonzero(active):
+        dest = np.flatnonzero(trans[j])
+        assert dest.size > 0
+        for d in dest:
+            assert d == slots or rank[d] < rank[j]  # the goal, or a state built earlier
+    summary = M.summary(SCENE, CFG, built)
+    assert summary["num_states"] == sum(summary["states_per_stage"]) == int(active.sum())
+    assert summary["search_ticks"] == int(np.asarray(built.build.stage_ticks).sum()) + int(built.lost_ticks)
+    assert np.all(np.diff(summary["coverage_per_stage"]) > 0)
+
+
+def test_same_seed_gives_identical_states_and_another_seed_does_not(built):
+    again = M.build(SCENE, PARAMS, CFG, jax.random.PRNGKey(0), progress=False)
+    for a, b in zip(jax.tree.leaves(built), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    other = M.build(SCENE, PARAMS, CFG, jax.random.PRNGKey(1), progress=False)
+    assert not np.array_equal(np.asarray(other.policy.ells.mean), np.asarray(built.policy.ells.mean))
+
+
+def test_jitted_scan_build_vmaps_over_seeds_and_matches_the_driver(built):
+    build_fn = jax.jit(jax.vmap(M.make_build(SCENE, PARAMS, CFG)))
+    both = build_fn(jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)]))
+    first = jax.tree.map(lambda x: x[0], both)
+    np.testing.assert_array_equal(np.asarray(first.policy.ells.active), np.asarray(built.policy.ells.active))
+    np.testing.assert_allclose(np.asarray(first.policy.ells.mean), np.asarray(built.policy.ells.mean), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(first.build.stage_ticks), np.asarray(built.build.stage_ticks))
+
+
+def test_the_policy_reaches_the_goal_from_almost_everywhere(built):
+    starts = ev.make_starts(SCENE, PARAMS, 1000, seed=3)
+    result = ev.evaluate(SCENE, PARAMS, starts, built.policy)
+    assert result["success_rate"] > 0.95, result
+    # a straight run is the shortest possible path; the policy is at most ~2x worse on average
+    assert result["mean_ticks_to_goal"] < 2 * 50
+
+
+def test_fixed_length_actions_decide_every_tick(built):
+    pol = dataclasses.replace(built.policy, action_ticks=jnp.int32(1))
+    obs = SCENE.state_at([50.0, 20.0], PARAMS).obs
+    carry = pol.init(obs)
+    _, carry = pol.act(carry, obs, None)
+    assert int(carry.ticks) == 1 and bool(carry.ticks >= pol.action_ticks)  # expired: decides next tick
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ParamError, match="rollouts_per_stage"):
+        M.Method1Config(rollouts_per_stage=0).validate()
+    with pytest.raises(ParamError, match="action_ticks"):
+        M.Method1Config(action_ticks=0).validate()
+    with pytest.raises(ParamError, match="coverage_threshold"):
+        M.Method1Config(coverage_threshold=1.5).validate()
