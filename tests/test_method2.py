@@ -1,0 +1,284 @@
+"""Method 2: merge rule, local regression, splitting, Q reuse (Eqs. 4/5), determinism, experiments."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sensorseg_jax.methods import local_models as lm
+from sensorseg_jax.methods import method2 as m2
+from sensorseg_jax.scenes import make_scene
+from sensorseg_jax.sensing.obs import Obs
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _add(data, s, sdot, m, eps=0.1, beta=0.25, region=0):
+    return lm.add_datum(data, jnp.asarray(s, jnp.float32), jnp.asarray(sdot, jnp.float32), m, region,
+                        True, 0, eps, beta)
+
+
+# --- the merge rule ----------------------------------------------------------------------
+
+def test_merge_rule_merges_close_same_primitive_and_registers_otherwise():
+    data = lm.empty_data(8, 2)
+    data, i0 = _add(data, [0.0, 0.0], [1.0, 0.0], m=0)
+    assert int(i0) == 0 and int(data.size) == 1
+    # Close (0.05 < eps = 0.1) and the same primitive: sdot <- (1 - beta) sdot + beta sdot_new.
+    data, i1 = _add(data, [0.03, 0.04], [0.0, 2.0], m=0)
+    assert int(i1) == 0 and int(data.size) == 1
+    np.testing.assert_allclose(data.sdot[0], [0.75, 0.5], rtol=1e-6)
+    np.testing.assert_allclose(data.s[0], [0.0, 0.0])  # the representative does not move
+    assert float(data.count[0]) == 2.0
+    # Close but another primitive: a new datum.
+    data, i2 = _add(data, [0.03, 0.04], [0.0, 2.0], m=1)
+    assert int(i2) == 1 and int(data.size) == 2
+    # Same primitive but just beyond eps: a new datum.
+    data, i3 = _add(data, [0.1001, 0.0], [5.0, 5.0], m=0)
+    assert int(i3) == 2 and int(data.size) == 3
+    np.testing.assert_allclose(data.sdot[0], [0.75, 0.5], rtol=1e-6)
+    assert int(data.overflow) == 0
+
+
+def test_eviction_rule_when_full():
+    data = lm.empty_data(2, 1)
+    data, _ = _add(data, [0.0], [1.0], m=0)
+    data, _ = _add(data, [1.0], [1.0], m=1)
+    # Full: a far observation of primitive 0 is merged into the nearest primitive-0 datum.
+    data, i = _add(data, [5.0], [3.0], m=0, beta=0.5)
+    assert int(i) == 0 and int(data.size) == 2 and int(data.overflow) == 1
+    np.testing.assert_allclose(data.sdot[0], [2.0])
+    # Full and no datum of primitive 2: dropped, counted.
+    data, i = _add(data, [0.0], [3.0], m=2)
+    assert int(i) == -1 and int(data.overflow) == 2
+    cfg = m2.Method2Config(data_capacity=2, on_full="error")
+    metrics = m2.TrialMetrics(*(jnp.zeros(1) for _ in range(10)), data_overflow=data.overflow[None])
+    with pytest.raises(m2.CapacityError, match="data_capacity=2"):
+        m2.check_capacity(cfg, metrics)
+    assert m2.check_capacity(cfg.replace(on_full="evict"), metrics)["data_overflow"] == 2
+
+
+# --- local linear models -------------------------------------------------------------------
+
+def _linear_data(key, n, A, b, m=0, region=0, noise=0.0, centre=0.0, spread=0.3, capacity=None):
+    d = A.shape[0]
+    k1, k2 = jax.random.split(key)
+    s = centre + spread * jax.random.normal(k1, (n, d))
+    sdot = s @ A.T + b + noise * jax.random.normal(k2, (n, d))
+    data = lm.empty_data(capacity or n, d)
+    sl = slice(0, n)
+    return data.replace(s=data.s.at[sl].set(s), sdot=data.sdot.at[sl].set(sdot),
+                        m=data.m.at[sl].set(m), region=data.region.at[sl].set(region),
+                        valid=data.valid.at[sl].set(True), count=data.count.at[sl].set(1.0),
+                        observed=data.observed.at[sl].set(True))
+
+
+def test_regression_recovers_known_A_and_b_and_the_noise_variance():
+    A = jnp.array([[0.1, -0.2, 0.0], [0.05, 0.0, 0.3], [0.0, 0.1, -0.1]])
+    b = jnp.array([0.01, -0.02, 0.03])
+    data = _linear_data(jax.random.PRNGKey(0), 400, A, b, m=1)
+    fit = jax.jit(lm.fit_models, static_argnums=(1, 2))
+    models = fit(data, 2, 3, 1e-9)
+    np.testing.assert_allclose(models.A[0, 1], A, atol=1e-4)
+    np.testing.assert_allclose(models.b[0, 1], b, atol=1e-4)
+    assert float(models.var[0, 1]) < 1e-9 and float(models.n[0, 1]) == 400
+    assert float(models.n[0, 0]) == 0 and float(models.n[1, 1]) == 0
+    # With noise the unbiased residual variance estimates d * sigma^2.
+    sigma = 0.02
+    noisy = _linear_data(jax.random.PRNGKey(1), 4000, A, b, m=1, noise=sigma)
+    v = float(fit(noisy, 2, 3, 1e-9).var[0, 1])
+    assert abs(v / (3 * sigma ** 2) - 1) < 0.06
+
+
+def _two_piece_region(noise=0.0):
+    """One region, one primitive, two clusters with different linear laws."""
+    A1, b1 = jnp.eye(2) * 0.1, jnp.array([0.02, 0.0])
+    A2, b2 = -jnp.eye(2) * 0.1, jnp.array([-0.03, 0.01])
+    d1 = _linear_data(jax.random.PRNGKey(2), 40, A1, b1, centre=-1.0, spread=0.1, noise=noise)
+    d2 = _linear_data(jax.random.PRNGKey(3), 40, A2, b2, centre=1.0, spread=0.1, noise=noise)
+    data = jax.tree.map(lambda a, c: jnp.concatenate([a, c]) if a.ndim else a, d1, d2)
+    return data, jnp.arange(80) >= 40
+
+
+def test_split_happens_exactly_when_the_residual_variance_crosses_the_threshold():
+    data, second = _two_piece_region()
+    rule = lm.SplitRule(min_split_data=10, min_child_data=5, ridge=1e-9, policy_b=False)
+    v = float(lm.fit_models(data, 4, 2, ridge=1e-9).var[0, 0])
+    assert v > 1e-4
+    above = rule.replace(var_threshold=v * (1 + 1e-3))
+    d, nr, _, _, stats = lm.segment(data, 1, above, region_capacity=4, num_primitives=2)
+    assert int(nr) == 1 and int(stats.splits_a) == 0
+    below = rule.replace(var_threshold=v * (1 - 1e-3))
+    d, nr, models, _, stats = lm.segment(data, 1, below, region_capacity=4, num_primitives=2)
+    assert int(nr) == 2 and int(stats.splits_a) == 1
+    # The cut is where the law changes, and each half is then fitted exactly.
+    labels = np.asarray(d.region)
+    assert len(set(labels[:40])) == 1 and len(set(labels[40:])) == 1 and labels[0] != labels[40]
+    assert float(jnp.max(models.var[:2, 0])) < 1e-9
+
+
+def test_split_refused_when_a_half_would_be_too_small():
+    data, _ = _two_piece_region()
+    rule = lm.SplitRule(var_threshold=1e-6, min_split_data=10, min_child_data=41, ridge=1e-9,
+                        policy_b=False)
+    _, nr, _, refused, stats = lm.segment(data, 1, rule, region_capacity=4, num_primitives=2)
+    assert int(nr) == 1 and int(stats.refused) == 1 and float(refused[0, 0]) == 80
+    # Retried only after min_child_data more data: a second call does nothing.
+    _, nr, _, _, stats = lm.segment(data, 1, rule, 4, 2, refused_at=refused)
+    assert int(nr) == 1 and int(stats.refused) == 0
+
+
+def test_policy_b_splits_goal_from_elsewhere_with_a_correct_model():
+    # One linear law (policy A has nothing to split); outcomes differ between two clusters.
+    A, b = jnp.eye(2) * 0.1, jnp.zeros(2)
+    d1 = _linear_data(jax.random.PRNGKey(4), 30, A, b, centre=1.0, spread=0.3)
+    d2 = _linear_data(jax.random.PRNGKey(5), 30, A, b, centre=-1.0, spread=0.3)
+    data = jax.tree.map(lambda a, c: jnp.concatenate([a, c]) if a.ndim else a, d1, d2)
+    near = jnp.arange(60) < 30
+    data = data.replace(goal=jnp.where(near, 3.0, 0.0), other=jnp.where(near, 0.0, 2.0))
+    rule = lm.SplitRule(var_threshold=1.0, min_split_data=10, min_child_data=5, ridge=1e-9)
+    d, nr, _, _, stats = lm.segment(data, 1, rule, region_capacity=4, num_primitives=1)
+    assert int(nr) == 2 and int(stats.splits_b) == 1 and int(stats.splits_a) == 0
+    lab, near = np.asarray(d.region), np.asarray(near)
+    goal_side = np.bincount(lab[near]).argmax()
+    assert np.all(lab[near] == goal_side) and np.all(lab[~near] != goal_side)
+    _, nr, _, _, _ = lm.segment(data, 1, rule.replace(policy_b=False), 4, 1)
+    assert int(nr) == 1
+
+
+# --- Q reuse, Eqs. (4) and (5) ------------------------------------------------------------
+
+def test_q_reuse_on_a_hand_computed_example():
+    # Old states 0, 1 -> new states 0, 1, 2 (capacity 3). Representatives: old 0 -> new 0 (x2),
+    # old 0 -> new 2 (x1), old 1 -> new 1 (x3), old 1 -> new 2 (x3).
+    old = jnp.array([0, 0, 0, 1, 1, 1, 1, 1, 1, 0])
+    new = jnp.array([0, 0, 2, 1, 1, 1, 2, 2, 2, 0])
+    valid = jnp.array([True] * 9 + [False])
+    T = m2.transition_matrix(old, new, valid, 3)
+    np.testing.assert_array_equal(T, [[2, 0, 1], [0, 3, 3], [0, 0, 0]])
+    W = m2.reuse_weights(T)
+    np.testing.assert_allclose(W, [[1, 0, 0.25], [0, 1, 0.75], [0, 0, 0]])
+    # Q columns: 3 "go to state k" actions, then 2 state-free actions.
+    Q = jnp.array([[0.0, 0.4, 0.8, 1.0, -1.0],
+                   [0.2, 0.0, 0.6, 3.0, 2.0],
+                   [9.0, 9.0, 9.0, 9.0, 9.0]])  # old state 2 does not exist: must not leak
+    Qn = np.asarray(m2.reuse_q(Q, T))
+    # Eq. (4) on the state-free actions: new 2 = 0.25 * old 0 + 0.75 * old 1.
+    np.testing.assert_allclose(Qn[:, 3:], [[1.0, -1.0], [3.0, 2.0], [2.5, 1.25]])
+    # Target columns map the same way: Q_new(i, k') = sum_j sum_k w_ji w_kk' Q_old(j, k).
+    rows = np.array([[0.0, 0.4, 0.8], [0.2, 0.0, 0.6], [0.15, 0.1, 0.65]])  # W^T Q[:, :3]
+    expect = np.stack([rows[:, 0], rows[:, 1], 0.25 * rows[:, 0] + 0.75 * rows[:, 1]], axis=1)
+    np.testing.assert_allclose(Qn[:, :3], expect, atol=1e-6)
+
+
+# --- actions and sensing --------------------------------------------------------------------
+
+def test_encode_gives_lost_objects_constants_of_opposite_sign():
+    scene = make_scene("paper")
+    scale = jnp.asarray(scene.feature_scale)
+    objs = jnp.asarray(m2.feature_objects(scene))
+    x = jnp.array([27.0, 54.0, 48.0, -51.2, 0.5])
+    left = Obs(x=x, visible=jnp.array([False, True]), side=jnp.array([-1, 1]))
+    right = Obs(x=x, visible=jnp.array([False, True]), side=jnp.array([1, 1]))
+    zl, zr = m2.encode(left, scale, objs, 2.0), m2.encode(right, scale, objs, 2.0)
+    np.testing.assert_allclose(zl[:2], [-2.0, -2.0])
+    np.testing.assert_allclose(zr[:2], [2.0, 2.0])
+    np.testing.assert_allclose(zl[2:], x[2:] / scale[2:], rtol=1e-6)
+
+
+def test_eq3_picks_the_primitive_closest_to_the_desired_gradient():
+    R, M, d = 2, 3, 2
+    A = jnp.zeros((R, M, d, d))
+    b = jnp.zeros((R, M, d)).at[1].set(jnp.array([[0.1, 0.0], [0.0, 0.1], [-0.1, 0.0]]))
+    models = lm.LocalModels(A=A, b=b, n=jnp.ones((R, M)), var=jnp.zeros((R, M)))
+    z = jnp.zeros(d)
+    assert int(m2.desired_primitive(models, 1, z, jnp.array([0.0, 1.0]))) == 1
+    assert int(m2.desired_primitive(models, 1, z, jnp.array([-1.0, 0.2]))) == 2
+    # Action layout: R targets, M primitives, goal view.
+    targets = jnp.array([[1.0, 0.0], [0.0, 0.0]])
+    gv = jnp.array([0.0, 1.0])
+    assert int(m2.primitive_for(0, 1, z, models, targets, gv)) == 0
+    assert int(m2.primitive_for(R + 2, 1, z, models, targets, gv)) == 2
+    assert int(m2.primitive_for(R + M, 1, z, models, targets, gv)) == 1
+    mask = m2.action_mask("goal", targets, jnp.array([True, True]), 1, z, jnp.bool_(True),
+                          jnp.bool_(True), M)
+    np.testing.assert_array_equal(mask, [False, False, True, True, True, True])
+    mask = m2.action_mask("targets", targets, jnp.array([True, True]), 1, z, jnp.bool_(True),
+                          jnp.bool_(True), M)
+    np.testing.assert_array_equal(mask, [True, False, False, False, False, False])
+    lost = m2.action_mask("goal", targets, jnp.array([True, True]), 1, z, jnp.bool_(False),
+                          jnp.bool_(True), M)
+    np.testing.assert_array_equal(lost, [False, False, True, True, True, False])
+
+
+# --- the whole learner -----------------------------------------------------------------------
+
+def _tiny():
+    cfg = m2.Method2Config(num_trials=3, data_capacity=128, region_capacity=6, max_splits=2,
+                           max_action_ticks=20)
+    scene = make_scene("paper")
+    params = scene.default_params().replace(trial_ticks=60)
+    return cfg, scene, params
+
+
+def test_same_seed_same_run_and_chunks_match_one_scan():
+    cfg, scene, params = _tiny()
+    trainer = m2.make_trainer(cfg, scene, params)
+    train = jax.jit(trainer.train)
+    (L1, m1), (L2, m2_), (L3, _) = (train(jax.random.PRNGKey(7)), train(jax.random.PRNGKey(7)),
+                                    train(jax.random.PRNGKey(8)))
+    for a, b in zip(jax.tree.leaves((L1, m1)), jax.tree.leaves((L2, m2_))):
+        np.testing.assert_array_equal(a, b)
+    assert int(m1.num_data[-1]) > 0
+    assert not np.array_equal(L1.data.s, L3.data.s)
+    run = jax.jit(trainer.run)
+    L = trainer.init()
+    L, a = run(L, jax.random.PRNGKey(7), jnp.arange(0, 2))
+    L, b = run(L, jax.random.PRNGKey(7), jnp.arange(2, 3))
+    np.testing.assert_array_equal(np.concatenate([a.ticks, b.ticks]), m1.ticks)
+    np.testing.assert_array_equal(L.data.sdot, L1.data.sdot)
+    # The final greedy policy runs in the shared harness.
+    from sensorseg_jax.learning.evaluation import evaluate, make_starts
+    pol = m2.Method2Policy.from_learner(L1, scene, cfg)
+    out = evaluate(scene, params, make_starts(scene, params, 8, 0), pol)
+    assert out["trials"] == 8
+
+
+def test_vmapped_learners_match_single_runs():
+    cfg, scene, params = _tiny()
+    cfg = cfg.replace(num_trials=2)
+    train = m2.make_train(cfg, scene, params)
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    cfgs = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), cfg, cfg.replace(explore=0.5))
+    _, mb = jax.jit(jax.vmap(train))(keys, cfgs)
+    _, m0 = jax.jit(train)(keys[0], cfg)
+    _, m1 = jax.jit(train)(keys[1], cfg.replace(explore=0.5))
+    np.testing.assert_array_equal(mb.ticks[0], m0.ticks)
+    np.testing.assert_array_equal(mb.ticks[1], m1.ticks)
+    np.testing.assert_array_equal(mb.num_data[1], m1.num_data)
+
+
+# --- the experiments, end to end ---------------------------------------------------------------
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,extra", [("fig13_incremental", ["final_num_states", "num_data", "search_ticks"]),
+                                        ("fig15_env_change", ["recovery", "change_trial"])])
+def test_experiment_smoke(tmp_path, name, extra):
+    out = tmp_path / name
+    subprocess.run([sys.executable, "-m", f"experiments.{name}", "--smoke", "--out", str(out)],
+                   cwd=ROOT, check=True, timeout=240, capture_output=True)
+    res = json.loads((out / "results.json").read_text())
+    for key in ["success_last20", "num_states", "success_rate", "config", "seed", *extra]:
+        assert key in res, key
+    n = res["trials"]
+    assert len(res["success_last20"]) == n and len(res["num_states"]) == n
+    assert all(0 <= s <= 20 for s in res["success_last20"])
+    assert 0.0 <= res["success_rate"] <= 1.0
+    for png in res["figures"]:
+        assert (out / png).stat().st_size > 1000
