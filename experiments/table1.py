@@ -46,7 +46,9 @@ class Table1Config:
     trials: int = 5000
     val_trials: int = 1000
     proposed: M.Method1Config = M.Method1Config()
-    fixed_length: M.Method1Config = M.Method1Config(action_ticks=1, max_stages=30)
+    # One-tick actions: starts from an exploration run (random resets are almost never one
+    # tick from the goal: 0 goals in 2.1M one-tick rollouts from resets).
+    fixed_length: M.Method1Config = M.Method1Config(action_ticks=1, max_stages=30, explore_envs=16384)
     previous_work: QL.QConfig = QL.QConfig()
 
     @staticmethod
@@ -54,7 +56,7 @@ class Table1Config:
         m1 = M.Method1Config(rollouts_per_stage=2048, max_stages=3, coverage_samples=1024, lost_rollouts=1024)
         return Table1Config(
             scene=scene, trials=trials, val_trials=100, proposed=m1,
-            fixed_length=dataclasses.replace(m1, action_ticks=1),
+            fixed_length=dataclasses.replace(m1, action_ticks=1, explore_envs=512, explore_ticks=50),
             previous_work=QL.QConfig(num_envs=256, chunk_ticks=50, pool_size=512, budget_ticks=256 * 50 * 2,
                                      eval_every_ticks=256 * 50))
 

@@ -75,21 +75,45 @@ def batch_rollout(scene: Scene, params, states: SceneState, primitives, max_tick
 
 
 def random_rollouts(scene: Scene, params, key, num_envs: int, max_ticks, stop_fn: StopFn = never_stop,
-                    stop_args: Any = None, observed: bool = True, start_filter: StopFn | None = None):
-    """Fresh random starts, a uniformly random primitive each, repeated until the predicate.
+                    stop_args: Any = None, observed: bool = True, start_filter: StopFn | None = None,
+                    starts: SceneState | None = None):
+    """Random starts, a uniformly random primitive each, repeated until the predicate.
 
-    `start_filter(obs, stop_args)` marks starts to skip (e.g. vectors already in a state);
-    skipped envs simulate no ticks. Returns (RolloutResult, primitives, keep mask).
+    Starts are fresh resets, or the given `starts` (then `num_envs` must match);
+    terminal starts and those `start_filter(obs, stop_args)` marks (e.g. vectors
+    already in a state) are skipped and simulate no ticks.
+    Returns (RolloutResult, primitives, keep mask).
     """
     k_reset, k_act = jax.random.split(key)
-    states = scene.reset_batch(k_reset, params, num_envs, observed)
+    states = scene.reset_batch(k_reset, params, num_envs, observed) if starts is None else starts
     primitives = jax.random.randint(k_act, (num_envs,), 0, scene.num_primitives)
-    keep = jnp.ones(num_envs, bool) if start_filter is None else ~jax.vmap(
-        lambda o: start_filter(o, stop_args))(states.obs)
+    keep = states.event == RUNNING
+    if start_filter is not None:
+        keep = keep & ~jax.vmap(lambda o: start_filter(o, stop_args))(states.obs)
     limit = jnp.where(keep, max_ticks, 0)
     result = jax.vmap(lambda s, a, n: repeat_primitive(scene, params, s, a, n, stop_fn, stop_args))(
         states, primitives, limit)
     return result, primitives, keep
+
+
+def explore(scene: Scene, params, key, num_envs: int, num_ticks: int):
+    """Every state visited by `num_envs` random-primitive runs of `num_ticks` ticks.
+
+    Each env repeats one random primitive from a fresh start. Returns the visited
+    states flattened to [num_envs * num_ticks] (terminal ones included; callers
+    skip them) and the ticks simulated.
+    """
+    k_reset, k_act = jax.random.split(key)
+    states = scene.reset_batch(k_reset, params, num_envs)
+    prims = jax.random.randint(k_act, (num_envs,), 0, scene.num_primitives)
+
+    def body(s, _):
+        alive = s.event == RUNNING
+        s = scene.step_batch(s, prims, params)
+        return s, (s, jnp.sum(alive))
+
+    _, (visited, alive) = jax.lax.scan(body, states, None, length=num_ticks)
+    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), visited), jnp.sum(alive)
 
 
 def record_rollout(scene: Scene, params, state: SceneState, primitive_fn, num_ticks: int, key=None):

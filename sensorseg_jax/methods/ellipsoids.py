@@ -87,9 +87,14 @@ def classify(ells: Ellipsoids, x):
     return slot, any_inside
 
 
+def compact_order(ells: Ellipsoids, size: int):
+    """Slot indices with the active ones first, cut to `size`."""
+    return jnp.argsort(~ells.active, stable=True)[:size].astype(jnp.int32)
+
+
 def compact(ells: Ellipsoids, size: int) -> Ellipsoids:
     """The active slots first, cut to `size` slots: a cheaper zone with the same union."""
-    order = jnp.argsort(~ells.active, stable=True)[:size]
+    order = compact_order(ells, size)
     return jax.tree.map(lambda a: a[order], ells)
 
 

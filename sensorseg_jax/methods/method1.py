@@ -26,7 +26,7 @@ from sensorseg_jax.learning.policy import Policy
 from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.pytree import pytree_dataclass, static
-from sensorseg_jax.rollouts import GOAL_SCORED, REACHED, random_rollouts
+from sensorseg_jax.rollouts import GOAL_SCORED, REACHED, explore, random_rollouts
 from sensorseg_jax.scenes.base import Scene
 from sensorseg_jax.sensing.obs import Obs, lost_code, num_lost_codes
 
@@ -41,10 +41,19 @@ class Method1Config:
     coverage_samples: int = static(16384)
     min_points: int = static(20)             # fewer successes for a primitive -> no state
     lost_rollouts: int = static(32768)       # rollouts that pick the action of each lost code
+    # Starts: fresh random resets (explore_envs = 0, the paper's sampling), or every
+    # state visited by explore_envs random-primitive runs of explore_ticks ticks,
+    # each tried once per stage (for 1-tick actions, whose first stage needs starts
+    # one tick from the goal: random resets essentially never are).
+    explore_envs: int = static(0)
+    explore_ticks: int = static(100)
 
     def validate(self) -> "Method1Config":
-        for name in ("rollouts_per_stage", "max_stages", "coverage_samples", "min_points", "lost_rollouts"):
+        for name in ("rollouts_per_stage", "max_stages", "coverage_samples", "min_points", "lost_rollouts",
+                     "explore_ticks"):
             check_batch_size(name, getattr(self, name))
+        if self.explore_envs < 0:
+            raise ParamError(f"explore_envs={self.explore_envs} must be >= 0")
         if isinstance(self.action_ticks, (int, np.integer)) and self.action_ticks < 1:
             raise ParamError(f"action_ticks={self.action_ticks} must be >= 1")
         if isinstance(self.coverage_threshold, float) and not 0 < self.coverage_threshold <= 1:
@@ -158,13 +167,16 @@ def make_stage(scene: Scene, params, config: Method1Config):
     A = scene.num_primitives
     scale = jnp.asarray(scene.feature_scale)
 
-    def stage(bs: BuildState, key, cover_x, zone: E.Ellipsoids | None = None) -> BuildState:
-        """`zone`: the current states, possibly `compact`ed (it is checked every tick)."""
-        zone = bs.ells if zone is None else zone
+    def stage(bs: BuildState, key, cover_x, order=None, starts=None) -> BuildState:
+        """`order`: the slots to check every tick (`compact_order`; default all).
+        `starts`: given start states (exploration) instead of fresh resets."""
+        order = jnp.arange(bs.ells.active.shape[0], dtype=jnp.int32) if order is None else order
+        zone = jax.tree.map(lambda a: a[order], bs.ells)
         k = jnp.minimum(bs.num_stages, config.max_stages - 1)
         limit = jnp.where(bs.finished, 0, config.action_ticks)
-        res, prims, keep = random_rollouts(scene, params, key, config.rollouts_per_stage, limit,
-                                           stop_fn=in_zone, stop_args=zone, start_filter=in_zone)
+        num = config.rollouts_per_stage if starts is None else starts.t.shape[0]
+        res, prims, keep = random_rollouts(scene, params, key, num, limit, stop_fn=in_zone, stop_args=zone,
+                                           start_filter=in_zone, starts=starts)
         success = res.success & keep & res.start_obs.observed & ~bs.finished
 
         def fit_action(a):
@@ -181,7 +193,8 @@ def make_stage(scene: Scene, params, config: Method1Config):
         added = jnp.any(ok)
         # Transition graph: where each success of a new state ended (an old slot, or the goal).
         slots = bs.ells.active.shape[0]
-        end_slot, _ = E.classify_batch(bs.ells, res.final.obs.x)
+        end_local, _ = E.classify_batch(zone, res.final.obs.x)
+        end_slot = order[end_local]
         dest = jnp.where(res.outcome == REACHED, end_slot, slots)
         src = base + prims
         counted = success & ok[prims] & ((res.outcome == REACHED) | (res.outcome == GOAL_SCORED))
@@ -238,14 +251,16 @@ class Method1Result:
     lost_wins: jnp.ndarray
     lost_tries: jnp.ndarray
     lost_ticks: jnp.ndarray
+    explore_ticks: jnp.ndarray  # ticks of the exploration run that gave the starts (0: resets)
 
 
-def _finish(scene, config, bs: BuildState, lost_out) -> Method1Result:
+def _finish(scene, config, bs: BuildState, lost_out, explore_ticks=0) -> Method1Result:
     _, _, slot_action = _slot_layout(config, scene.num_primitives)
     lost_actions, wins, tries, lticks = lost_out
     policy = Method1Policy(ells=bs.ells, actions=jnp.asarray(slot_action, jnp.int32), lost_actions=lost_actions,
                            action_ticks=jnp.asarray(config.action_ticks, jnp.int32))
-    return Method1Result(build=bs, policy=policy, lost_wins=wins, lost_tries=tries, lost_ticks=lticks)
+    return Method1Result(build=bs, policy=policy, lost_wins=wins, lost_tries=tries, lost_ticks=lticks,
+                         explore_ticks=jnp.asarray(explore_ticks, jnp.int32))
 
 
 def build(scene: Scene, params, config: Method1Config, key, progress: bool = True) -> Method1Result:
@@ -253,15 +268,19 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
     config.validate()
     from tqdm.auto import tqdm
 
-    k_cover, k_stages, k_lost = jax.random.split(key, 3)
+    k_cover, k_stages, k_lost, k_explore = jax.random.split(key, 4)
     cover_x = jax.jit(lambda k: coverage_sample(scene, params, config, k))(k_cover)
     stage = jax.jit(make_stage(scene, params, config))
     bs = init_build(scene, config)
+    starts, explore_ticks = None, 0
+    if config.explore_envs:
+        starts, explore_ticks = jax.jit(lambda k: explore(scene, params, k, config.explore_envs,
+                                                          config.explore_ticks))(k_explore)
     bar = tqdm(total=config.max_stages, desc=f"method 1 ({config.action_ticks}-tick actions)",
                unit="stage", disable=not progress, leave=False)
     for k in jax.random.split(k_stages, config.max_stages):
         size = 1 << max(int(bs.ells.active.sum()) - 1, 0).bit_length()  # next power of two
-        bs = stage(bs, k, cover_x, E.compact(bs.ells, size))
+        bs = stage(bs, k, cover_x, E.compact_order(bs.ells, size), starts)
         bar.update(1)
         bar.set_postfix(states=int(bs.ells.active.sum()), coverage=f"{float(bs.coverage[max(int(bs.num_stages) - 1, 0)]):.3f}")
         if bool(bs.finished):
@@ -269,16 +288,18 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
     bar.close()
     size = 1 << max(int(bs.ells.active.sum()) - 1, 0).bit_length()
     lost_out = jax.jit(make_lost_actions(scene, params, config))(E.compact(bs.ells, size), k_lost)
-    return _finish(scene, config, bs, lost_out)
+    return _finish(scene, config, bs, lost_out, explore_ticks)
 
 
 def make_build(scene: Scene, params, config: Method1Config):
     """A jittable `build(key) -> Method1Result` (stages scanned), for `vmap` over seeds."""
+    if config.explore_envs:
+        raise ParamError("make_build supports reset starts only (explore_envs=0); use build()")
     stage = make_stage(scene, params, config)
     lost = make_lost_actions(scene, params, config)
 
     def build_fn(key):
-        k_cover, k_stages, k_lost = jax.random.split(key, 3)
+        k_cover, k_stages, k_lost, _ = jax.random.split(key, 4)
         cover_x = coverage_sample(scene, params, config, k_cover)
         bs, _ = jax.lax.scan(lambda b, k: (stage(b, k, cover_x), None), init_build(scene, config),
                              jax.random.split(k_stages, config.max_stages))
@@ -311,12 +332,14 @@ def summary(scene: Scene, config: Method1Config, result: Method1Result) -> dict[
                  for s in range(n_stages)]
     build_ticks = int(np.asarray(bs.stage_ticks, np.int64).sum())
     lost_ticks = int(result.lost_ticks)
+    explore_ticks = int(result.explore_ticks)
     return {
         "num_states": int(active.sum()),
         "states_per_stage": per_stage,
         "coverage_per_stage": [float(c) for c in np.asarray(bs.coverage)[:n_stages]],
         "coverage": float(np.asarray(bs.coverage)[n_stages - 1]) if n_stages else 0.0,
-        "search_ticks": build_ticks + lost_ticks,
+        "search_ticks": build_ticks + lost_ticks + explore_ticks,
+        "explore_ticks": explore_ticks,
         "build_ticks_per_stage": [int(t) for t in np.asarray(bs.stage_ticks)[:max(n_stages, 1)]],
         "lost_search_ticks": lost_ticks,
         "stored_vectors_per_stage": np.asarray(bs.stage_points)[:n_stages].tolist(),
