@@ -84,6 +84,13 @@ class SoccerParams:
                 raise ParamError(f"goal_width={self.goal_width} must be < field_size={self.field_size}")
         if self.substeps < 1:
             raise ParamError(f"substeps={self.substeps} must be >= 1")
+        if all(map(is_concrete, (self.max_turn_rate, self.tick))):
+            # The step turns the heading's cos / sin by series exact up to 1 rad per substep.
+            turn = float(np.max(self.max_turn_rate) * np.max(self.tick)) / self.substeps
+            if turn > 1.0:
+                raise ParamError(f"max_turn_rate * tick / substeps = {turn:.3f} rad per substep must be <= 1 "
+                                 f"(max_turn_rate={self.max_turn_rate}, tick={self.tick}, "
+                                 f"substeps={self.substeps}): raise substeps")
         if self.primitive_set not in PRIMITIVE_SETS:
             raise ParamError(f"unknown primitive_set={self.primitive_set!r}; known: {PRIMITIVE_SETS}")
         cam = self.camera

@@ -9,7 +9,7 @@ import pytest
 from sensorseg_jax.params import SoccerParams
 from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.scenes.base import BALL_OUT, GOAL, ROBOT_OUT, RUNNING, TIMEOUT
-from sensorseg_jax.scenes.paper import PaperScene, ball_robot_gap
+from sensorseg_jax.scenes.paper import PaperScene, ball_robot_gap, heading_cos_sin, rotate_cos_sin
 from sensorseg_jax.sensing.camera import project_scene
 
 SCENE = PaperScene()
@@ -318,3 +318,17 @@ def test_pws9_adds_a_stop_that_keeps_the_robot_still():
     s1 = jax.jit(scene.step)(s, 8, P)
     np.testing.assert_array_equal(np.asarray(s1.world.robot_xy), np.asarray(s.world.robot_xy))
     assert SCENE.num_primitives == 8 and "stop" not in SCENE.primitive_names
+
+
+def test_heading_trig_series_are_float32_accurate():
+    """The step's own cos / sin (quadrant reduction + series) and the substep rotation."""
+    theta = np.linspace(-np.pi, np.pi, 200001).astype(np.float32)
+    c, s = jax.jit(heading_cos_sin)(jnp.asarray(theta))
+    exact = theta.astype(np.float64)
+    np.testing.assert_allclose(np.asarray(c), np.cos(exact), atol=2.5e-7)
+    np.testing.assert_allclose(np.asarray(s), np.sin(exact), atol=2.5e-7)
+    angle = np.linspace(-1.0, 1.0, 2001).astype(np.float32)
+    base = np.float32(0.7)
+    rc, rs = rotate_cos_sin((jnp.cos(base), jnp.sin(base)), jnp.asarray(angle))
+    np.testing.assert_allclose(np.asarray(rc), np.cos(0.7 + angle.astype(np.float64)), atol=3e-7)
+    np.testing.assert_allclose(np.asarray(rs), np.sin(0.7 + angle.astype(np.float64)), atol=3e-7)

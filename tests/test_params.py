@@ -40,6 +40,12 @@ def test_other_soccer_ranges():
             SoccerParams(**kw).validate()
 
 
+def test_turn_per_substep_is_bounded():
+    with pytest.raises(ParamError, match="substeps"):
+        SoccerParams(max_turn_rate=40.0, tick=0.1, substeps=2).validate()
+    SoccerParams(max_turn_rate=40.0, tick=0.1, substeps=4).validate()
+
+
 def test_field_smaller_than_the_robot():
     with pytest.raises(ParamError, match=r"field_size=0\.4"):
         SoccerParams(field_size=0.4, goal_width=0.3).validate()

@@ -51,23 +51,24 @@ def ball_robot_gap(robot_xy, theta, ball_xy, params):
     return outside + jnp.minimum(jnp.maximum(ox, oy), 0.0)
 
 
-def _to_body(robot_xy, theta, point_xy):
+def _to_body(robot_xy, theta, point_xy, cos_sin=None):
     """World point -> robot frame (x forward, y to the left)."""
-    c, s = jnp.cos(theta), jnp.sin(theta)
+    c, s = (jnp.cos(theta), jnp.sin(theta)) if cos_sin is None else cos_sin
     dx, dy = point_xy[0] - robot_xy[0], point_xy[1] - robot_xy[1]
     return c * dx + s * dy, -s * dx + c * dy
 
 
-def collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params):
+def collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params, cos_sin=None):
     """Elastic bounce of the ball off the moving rectangle; the ball is pushed out of it.
 
     Written with scalar components: under `vmap` every quantity is one contiguous
     [B] vector, which XLA vectorises far better than many [B, 2] arrays.
+    `cos_sin` (cos theta, sin theta), when the caller has them, saves the trig.
     """
     radius = 0.5 * params.ball_diameter
     hx, hy = 0.5 * params.robot_length, 0.5 * params.robot_width
-    c, s = jnp.cos(theta), jnp.sin(theta)
-    lx, ly = _to_body(robot_xy, theta, ball_xy)
+    c, s = (jnp.cos(theta), jnp.sin(theta)) if cos_sin is None else cos_sin
+    lx, ly = _to_body(robot_xy, theta, ball_xy, (c, s))
     cx, cy = jnp.clip(lx, -hx, hx), jnp.clip(ly, -hy, hy)
     dx, dy = lx - cx, ly - cy
     dist = jnp.sqrt(dx * dx + dy * dy)
@@ -93,6 +94,31 @@ def collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params):
     new_xy = jnp.stack([jnp.where(touching, robot_xy[0] + awx + radius * nwx, ball_xy[0]),
                         jnp.where(touching, robot_xy[1] + awy + radius * nwy, ball_xy[1])])
     return new_xy, new_vel
+
+
+def rotate_cos_sin(cos_sin, angle):
+    """(cos, sin) of theta + angle from those of theta, for the small angle turned in a substep.
+
+    XLA on CPU recomputes a transcendental in every fusion that uses it, so the step
+    takes cos / sin of the heading once per tick and turns them with these series
+    (degree 8 / 9: float32-exact for |angle| <= 1 rad; `SoccerParams.validate`
+    bounds max_turn_rate * tick / substeps by 1).
+    """
+    c, s = cos_sin
+    a2 = angle * angle
+    ca = 1.0 - 0.5 * a2 * (1.0 - a2 / 12.0 * (1.0 - a2 / 30.0 * (1.0 - a2 / 56.0)))
+    sa = angle * (1.0 - a2 / 6.0 * (1.0 - a2 / 20.0 * (1.0 - a2 / 42.0 * (1.0 - a2 / 72.0))))
+    return c * ca - s * sa, s * ca + c * sa
+
+
+def heading_cos_sin(theta):
+    """(cos, sin) of a heading in [-pi, pi]: quadrant reduction and the series above."""
+    quadrant = jnp.round(theta * (2.0 / jnp.pi))
+    c, s = rotate_cos_sin((jnp.float32(1.0), jnp.float32(0.0)), theta - quadrant * (0.5 * jnp.pi))
+    q = quadrant.astype(jnp.int32) & 3
+    cq = jnp.where(q == 0, c, jnp.where(q == 1, -s, jnp.where(q == 2, -c, s)))
+    sq = jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
+    return cq, sq
 
 
 class PaperScene(Scene):
@@ -168,23 +194,26 @@ class PaperScene(Scene):
         return jax.vmap(lambda w: self._state(w, None, RUNNING, 0, params))(worlds)
 
     # --- step ----------------------------------------------------------------------
-    def _substep(self, world: SoccerWorld, command, params: SoccerParams) -> SoccerWorld:
+    def _substep(self, world: SoccerWorld, cos_sin, command, params: SoccerParams):
+        """One substep; `cos_sin` is (cos, sin) of world.theta, returned for the new heading."""
         dt = params.tick / params.substeps
         lag = jnp.exp(-dt / params.motor_lag)
         wl = command[0] + (world.wheels[0] - command[0]) * lag
         wr = command[1] + (world.wheels[1] - command[1]) * lag
         v = 0.5 * (wl + wr)
         omega = (wr - wl) / params.wheel_base
-        mid = world.theta + 0.5 * omega * dt
-        robot_xy = jnp.stack([world.robot_xy[0] + v * dt * jnp.cos(mid),
-                              world.robot_xy[1] + v * dt * jnp.sin(mid)])
+        half_turn = 0.5 * omega * dt
+        c_mid, s_mid = rotate_cos_sin(cos_sin, half_turn)   # heading at mid-substep
+        robot_xy = jnp.stack([world.robot_xy[0] + v * dt * c_mid,
+                              world.robot_xy[1] + v * dt * s_mid])
+        cos_sin = rotate_cos_sin((c_mid, s_mid), half_turn)
         theta = world.theta + omega * dt
         theta = jnp.where(theta > jnp.pi, theta - 2 * jnp.pi, jnp.where(theta < -jnp.pi, theta + 2 * jnp.pi, theta))
         ball_xy = world.ball_xy + world.ball_vel * dt
         ball_vel = world.ball_vel * params.ball_decay ** (1.0 / params.substeps)
-        ball_xy, ball_vel = collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params)
+        ball_xy, ball_vel = collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params, cos_sin)
         return SoccerWorld(robot_xy=robot_xy, theta=theta, wheels=jnp.stack([wl, wr]),
-                           ball_xy=ball_xy, ball_vel=ball_vel)
+                           ball_xy=ball_xy, ball_vel=ball_vel), cos_sin
 
     def event(self, before: SoccerWorld, after: SoccerWorld, params: SoccerParams):
         half = 0.5 * params.field_size
@@ -201,13 +230,16 @@ class PaperScene(Scene):
     def step(self, state: SceneState, primitive, params: SoccerParams) -> SceneState:
         command = self.wheel_table[primitive] * params.max_speed
         world = state.world
+        start_cs = heading_cos_sin(world.theta)
+        cos_sin = start_cs
         for _ in range(params.substeps):
-            world = self._substep(world, command, params)
+            world, cos_sin = self._substep(world, cos_sin, command, params)
         t = state.t + 1
         event = timeout_event(self.event(state.world, world, params), t, params.trial_ticks)
         # One tick of image-processing delay: the robot sees the pose it had before the step.
-        seen = jax.tree.map(lambda old, new: jnp.where(params.image_delay_ticks > 0, old, new),
-                            state.world, world)
-        obs = update_memory(state.obs.side, self.view(seen, params))
+        seen, seen_cs = jax.tree.map(lambda old, new: jnp.where(params.image_delay_ticks > 0, old, new),
+                                     (state.world, start_cs), (world, cos_sin))
+        view = project_scene(seen.robot_xy, seen.theta, seen.ball_xy, params, cos_sin=seen_cs)
+        obs = update_memory(state.obs.side, view)
         new = SceneState(world=world, obs=obs, event=event, t=t)
         return freeze_if_done(state, new)

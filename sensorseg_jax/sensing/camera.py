@@ -32,20 +32,20 @@ class CameraView:
     bearing_side: jnp.ndarray  # i32[2]: -1 / +1 by the sign of the lateral offset
 
 
-def to_camera(robot_xy, theta, point_xy):
+def to_camera(robot_xy, theta, point_xy, cos_sin=None):
     """World point -> (lateral X to the right, depth Z along the optical axis)."""
     d = point_xy - robot_xy
-    c, s = jnp.cos(theta), jnp.sin(theta)
+    c, s = (jnp.cos(theta), jnp.sin(theta)) if cos_sin is None else cos_sin
     depth = d[..., 0] * c + d[..., 1] * s
     lateral = d[..., 0] * s - d[..., 1] * c
     return lateral, depth
 
 
-def _ball_features(robot_xy, theta, ball_xy, params):
+def _ball_features(robot_xy, theta, ball_xy, params, cos_sin=None):
     cam = params.camera
     f = cam.focal_px
     radius = 0.5 * params.ball_diameter
-    lateral, depth = to_camera(robot_xy, theta, ball_xy)
+    lateral, depth = to_camera(robot_xy, theta, ball_xy, cos_sin)
     safe = jnp.maximum(depth, cam.near)
     u = f * lateral / safe
     v = f * (radius - cam.height) / safe
@@ -73,14 +73,14 @@ def _clip_interval(constraints):
     return lo, hi
 
 
-def _goal_features(robot_xy, theta, params):
+def _goal_features(robot_xy, theta, params, cos_sin=None):
     cam = params.camera
     f = cam.focal_px
     half_w, half_h = 0.5 * cam.image_width, 0.5 * cam.image_height
     k = half_w / f  # tan of the horizontal half-angle
     y_line = 0.5 * params.field_size
     posts = jnp.array([[-0.5, 0.0], [0.5, 0.0]]) * params.goal_width + jnp.array([0.0, 1.0]) * y_line
-    lat, dep = to_camera(robot_xy, theta, posts)
+    lat, dep = to_camera(robot_xy, theta, posts, cos_sin)
     # Inside the horizontal frustum and in front: k*Z - X >= 0, k*Z + X >= 0, Z - near >= 0.
     constraints = [(k * dep[0] - lat[0], k * dep[1] - lat[1]),
                    (k * dep[0] + lat[0], k * dep[1] + lat[1]),
@@ -100,14 +100,17 @@ def _goal_features(robot_xy, theta, params):
     x3 = 0.5 * (h_left + h_right)
     x4 = 0.5 * (u[0] + u[1])
     x5 = (h_left - h_right) / jnp.where(x3 > 0, x3, 1.0)
-    centre_lat, _ = to_camera(robot_xy, theta, jnp.array([0.0, y_line]))
+    centre_lat, _ = to_camera(robot_xy, theta, jnp.array([0.0, y_line]), cos_sin)
     return x3, x4, x5, visible, centre_lat
 
 
-def project_scene(robot_xy, theta, ball_xy, params) -> CameraView:
-    """The five features, visibility and bearing side of ball and goal for one pose."""
-    x1, x2, ball_vis, ball_lat = _ball_features(robot_xy, theta, ball_xy, params)
-    x3, x4, x5, goal_vis, goal_lat = _goal_features(robot_xy, theta, params)
+def project_scene(robot_xy, theta, ball_xy, params, cos_sin=None) -> CameraView:
+    """The five features, visibility and bearing side of ball and goal for one pose.
+
+    `cos_sin`: (cos theta, sin theta) when the caller already has them.
+    """
+    x1, x2, ball_vis, ball_lat = _ball_features(robot_xy, theta, ball_xy, params, cos_sin)
+    x3, x4, x5, goal_vis, goal_lat = _goal_features(robot_xy, theta, params, cos_sin)
     x = jnp.stack([jnp.where(ball_vis, x1, 0.0), jnp.where(ball_vis, x2, 0.0),
                    jnp.where(goal_vis, x3, 0.0), jnp.where(goal_vis, x4, 0.0),
                    jnp.where(goal_vis, x5, 0.0)]).astype(jnp.float32)
