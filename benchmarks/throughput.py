@@ -7,6 +7,8 @@ starts, a random primitive per env and tick (drawn before the timed call, the sa
 for both engines). Compile time is measured apart (ahead-of-time `lower().compile()`)
 and excluded; the best of `repeats` timed calls is reported next to the median.
 NumPy: `benchmarks.numpy_step` on the same starts and primitives, in the same run.
+Rates are env-ticks per wall second of the best call; `ticks_per_cpu_s` divides by
+the CPU time of that call instead (all threads), steadier on a shared machine.
 Terminal envs stay in the batch (frozen, still computed, as in every batched rollout);
 `running_fraction_end` says how many were still running after the scan.
 """
@@ -28,12 +30,15 @@ BATCHES = (1024, 4096, 16384)
 
 
 def _time(fn, repeats):
-    times = []
+    """Best and median wall seconds, and the CPU seconds (all threads) of the best call."""
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         times.append(time.perf_counter() - t0)
-    return min(times), float(np.median(times))
+        cpu.append(time.process_time() - c0)
+    best = int(np.argmin(times))
+    return times[best], float(np.median(times)), cpu[best]
 
 
 def bench_jax(scene, params, starts, prims, repeats):
@@ -45,10 +50,11 @@ def bench_jax(scene, params, starts, prims, repeats):
     compiled = jax.jit(run).lower(starts, prims).compile()
     compile_s = time.perf_counter() - t0
     final = jax.block_until_ready(compiled(starts, prims))  # warm-up call
-    best, median = _time(lambda: jax.block_until_ready(compiled(starts, prims)), repeats)
+    best, median, cpu = _time(lambda: jax.block_until_ready(compiled(starts, prims)), repeats)
     ticks, num_envs = prims.shape
     return dict(ticks_per_s=ticks * num_envs / best, ticks_per_s_median=ticks * num_envs / median,
-                seconds_per_call=best, compile_s=compile_s, ticks_per_call=ticks,
+                ticks_per_cpu_s=ticks * num_envs / cpu, seconds_per_call=best, compile_s=compile_s,
+                ticks_per_call=ticks,
                 running_fraction_end=float(jnp.mean(final.event == RUNNING)))
 
 
@@ -62,10 +68,10 @@ def bench_numpy(params, starts, prims, repeats):
             s = stepper.step(s, a)
         return s
 
-    best, median = _time(run, repeats)
+    best, median, cpu = _time(run, repeats)
     ticks, num_envs = prims.shape
     return dict(ticks_per_s=ticks * num_envs / best, ticks_per_s_median=ticks * num_envs / median,
-                seconds_per_call=best, ticks_per_call=ticks)
+                ticks_per_cpu_s=ticks * num_envs / cpu, seconds_per_call=best, ticks_per_call=ticks)
 
 
 def main(argv=None):
@@ -78,7 +84,7 @@ def main(argv=None):
     parser.add_argument("--numpy-ticks", type=int, default=20, help="ticks per timed NumPy call")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args(argv)
-    batches = (64, 256) if args.smoke else BATCHES
+    batches = (128,) if args.smoke else BATCHES
     ticks, np_ticks, repeats = (5, 3, 2) if args.smoke else (args.ticks, args.numpy_ticks, args.repeats)
 
     started = time.perf_counter()
@@ -95,9 +101,11 @@ def main(argv=None):
         j = bench_jax(scene, params, starts, prims, repeats)
         n = bench_numpy(params, starts, np.asarray(prims[:np_ticks]), max(1, repeats // 2))
         per_b[str(num_envs)] = dict(num_envs=num_envs, jax=j, numpy=n, reset_with_compile_s=reset_s,
-                                    ratio_vs_numpy=j["ticks_per_s"] / n["ticks_per_s"])
+                                    ratio_vs_numpy=j["ticks_per_s"] / n["ticks_per_s"],
+                                    ratio_vs_numpy_cpu=j["ticks_per_cpu_s"] / n["ticks_per_cpu_s"])
         print(f"B={num_envs:6d}  jax {j['ticks_per_s'] / 1e6:7.2f} M ticks/s (compile {j['compile_s']:.1f} s)"
-              f"  numpy {n['ticks_per_s'] / 1e6:6.2f} M ticks/s  ratio {per_b[str(num_envs)]['ratio_vs_numpy']:.1f}x",
+              f"  numpy {n['ticks_per_s'] / 1e6:6.2f} M ticks/s  ratio {per_b[str(num_envs)]['ratio_vs_numpy']:.1f}x"
+              f"  (per CPU second: {j['ticks_per_cpu_s'] / 1e6:.2f} vs {n['ticks_per_cpu_s'] / 1e6:.2f} M)",
               flush=True)
 
     payload = dict(

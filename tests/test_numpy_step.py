@@ -73,3 +73,17 @@ def test_numpy_step_float32_is_close_too():
     assert np_state["robot_xy"].dtype == np.float32 and np_state["x"].dtype == np.float32
     got = from_jax_state(jax.jit(SCENE.step_batch)(state, jnp.zeros(256, int), params))
     np.testing.assert_allclose(got["robot_xy"], np_state["robot_xy"], atol=1e-5)
+
+
+def test_throughput_smoke_writes_results(tmp_path):
+    from benchmarks.throughput import main
+
+    payload = main(["--smoke", "--out", str(tmp_path)])
+    import json
+
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert set(saved["ratio_vs_numpy"]) == {"128"} == set(saved["per_B"])
+    for entry in saved["per_B"].values():
+        assert entry["jax"]["ticks_per_s"] > 0 and entry["numpy"]["ticks_per_s"] > 0
+        assert entry["jax"]["compile_s"] > 0
+    assert "versions" in saved and "device" in saved and payload["smoke"] is True
