@@ -79,7 +79,7 @@ class MjxParams:
     wheel_armature: float = 0.003       # kg m^2, motor + gearbox inertia at the wheel (baked): keeps
                                         # the speed servo well conditioned against the soft contacts
     cone: str = static("elliptic")      # friction cone; pyramidal is cheaper but lets spins creep
-    kick_dampratio: float = 0.45        # ball-chassis and ball-post contacts: ~elastic bounce
+    kick_dampratio: float = 0.4         # ball-chassis and ball-post contacts: near-elastic bounce
     kick_friction: float = 0.1          # ... and their (small) friction (MJX's elliptic cones need
                                         # condim 3; the paper's bounce is frictionless)
     ball_com_offset: float = 0.0        # m, eccentric ball centre of mass (stand-in)
@@ -181,7 +181,7 @@ def ball_damping(params: MjxSceneParams, xp=np):
     return 1.4 * params.physics.ball_mass * rate
 
 
-def servo_lag(params: MjxSceneParams):
+def servo_lag(params: MjxSceneParams, xp=np):
     """Time constant of the wheel speed servo itself (s), from the inertia it drives.
 
     Per wheel: half the robot's mass when driving straight, its yaw inertia at the
@@ -189,7 +189,7 @@ def servo_lag(params: MjxSceneParams):
     """
     ph = params.physics
     m_drive = 0.5 * (ph.robot_mass + 2 * WHEEL_MASS)
-    m_spin = robot_inertia(params)[2] / (2.0 * (0.5 * track(params)) ** 2)
+    m_spin = robot_inertia(params, xp)[2] / (2.0 * (0.5 * track(params)) ** 2)
     return (0.5 * (m_drive + m_spin) + ph.wheel_armature / ph.wheel_radius ** 2) / ph.servo_gain
 
 
@@ -199,18 +199,18 @@ def filter_lag(params: MjxSceneParams, xp=np):
     The paper's ~100 ms is the settling of the whole wheel; the servo adds its own
     few ms, so the filter takes the rest (never less than a fifth of motor_lag).
     """
-    return xp.maximum(params.motor_lag - servo_lag(params), 0.2 * params.motor_lag)
+    return xp.maximum(params.motor_lag - servo_lag(params, xp), 0.2 * params.motor_lag)
 
 
-def chassis_box(params: MjxSceneParams):
+def chassis_box(params: MjxSceneParams, xp=np):
     """(bottom, top) heights of the chassis box: low, spanning the ball centre."""
     r_wheel = params.physics.wheel_radius
-    return 0.4 * r_wheel, np.maximum(params.ball_diameter + 0.02, 3.0 * r_wheel)
+    return 0.4 * r_wheel, xp.maximum(params.ball_diameter + 0.02, 3.0 * r_wheel)
 
 
-def robot_inertia(params: MjxSceneParams):
+def robot_inertia(params: MjxSceneParams, xp=np):
     """Principal inertia of the chassis (uniform box)."""
-    lo, hi = chassis_box(params)
+    lo, hi = chassis_box(params, xp)
     m, h = params.physics.robot_mass, hi - lo
     return (m * (params.robot_width ** 2 + h ** 2) / 12, m * (params.robot_length ** 2 + h ** 2) / 12,
             m * (params.robot_length ** 2 + params.robot_width ** 2) / 12)

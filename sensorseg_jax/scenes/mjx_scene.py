@@ -160,13 +160,23 @@ class MjxScene(Scene):
         return update_memory(prev_side, view)
 
     # --- reset ---------------------------------------------------------------------
-    def reset(self, key, params: MjxSceneParams, observed: bool = True) -> SceneState:
-        """The paper scene's rejection-sampled start (ball and goal in view), at rest."""
-        k_start, k_noise, k_next = jax.random.split(key, 3)
-        start: SoccerWorld = self._paper.reset(k_start, params, observed).world
+    def _start(self, start: SoccerWorld, key, params: MjxSceneParams) -> SceneState:
+        k_noise, k_next = jax.random.split(key)
         world = self.world_at(start.robot_xy, start.theta, start.ball_xy, k_next)
         obs = self.observe(self.poses(world), None, k_noise, params)
         return SceneState(world=world, obs=obs, event=jnp.int32(RUNNING), t=jnp.int32(0))
+
+    def reset(self, key, params: MjxSceneParams, observed: bool = True) -> SceneState:
+        """The paper scene's rejection-sampled start (ball and goal in view), at rest."""
+        k_start, k_world = jax.random.split(key)
+        return self._start(self._paper.reset(k_start, params, observed).world, k_world, params)
+
+    def reset_batch(self, key, params: MjxSceneParams, num_envs: int, observed: bool = True) -> SceneState:
+        """The paper scene's pooled batch of starts (same distribution as `reset`)."""
+        k_start, k_world = jax.random.split(key)
+        starts = self._paper.reset_batch(k_start, params, num_envs, observed).world
+        keys = jax.random.split(k_world, num_envs)
+        return jax.vmap(lambda w, k: self._start(w, k, params))(starts, keys)
 
     def state_at(self, robot_xy, theta, ball_xy, params, ball_vel=(0.0, 0.0), key=None) -> SceneState:
         """A resting state at a chosen pose (for tests, figures and parity checks)."""
@@ -177,18 +187,22 @@ class MjxScene(Scene):
                           t=jnp.int32(0))
 
     # --- step ------------------------------------------------------------------------
-    def physics_tick(self, data: mjx.Data, primitive, params: MjxSceneParams) -> mjx.Data:
-        """One 33 ms tick of physics under one primitive: a scan of mjx.step."""
+    def physics_tick(self, data: mjx.Data, command, params: MjxSceneParams) -> mjx.Data:
+        """One 33 ms tick of physics: a scan of mjx.step under a paper wheel command (m/s)."""
         model = self.model_for(params)
-        left, right = wheel_targets(self.wheel_table[primitive] * params.max_speed, params)
+        left, right = wheel_targets(command, params)
         data = data.replace(ctrl=jnp.stack([left, right]).astype(data.ctrl.dtype))
         data, _ = jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None,
                                length=params.physics.substeps)
         return data
 
     def step(self, state: SceneState, primitive, params: MjxSceneParams) -> SceneState:
+        return self.step_command(state, self.wheel_table[primitive] * params.max_speed, params)
+
+    def step_command(self, state: SceneState, command, params: MjxSceneParams) -> SceneState:
+        """`step` with any (left, right) wheel command in m/s instead of a primitive."""
         world = state.world
-        data = self.physics_tick(world.data, primitive, params)
+        data = self.physics_tick(world.data, command, params)
         before, after = self.poses(world), self.poses(MjxWorld(data=data, key=world.key))
         t = state.t + 1
         event = timeout_event(self._paper.event(before, after, params), t, params.trial_ticks)
