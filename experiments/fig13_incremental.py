@@ -1,0 +1,241 @@
+"""Figs. 13 and 14: method 2 (incremental segmentation with local models) learning to shoot.
+
+One learner on the paper scene for 1110 trials: per trial, successes in the last 20
+trials and the number of states (Fig. 13); then the final greedy policy over 5000
+evaluation trials of the shared harness, and the state space in (ball size x1,
+goal size x3) with ball and goal centred and the goal frontal, x2 = x4 = x5 = 0 (Fig. 14).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from experiments.common import base_parser, finish
+from sensorseg_jax.learning.evaluation import evaluate, make_starts
+from sensorseg_jax.methods import method2 as m2
+from sensorseg_jax.scenes import make_scene, scene_names
+from sensorseg_jax.sensing.obs import Obs
+
+NAME = "fig13_incremental"
+
+
+def add_common_args(parser, trials: int):
+    parser.add_argument("--scene", default="paper", help=f"scene engine, one of {scene_names()}")
+    parser.add_argument("--trials", type=int, default=trials, help="learning trials")
+    parser.add_argument("--eval-trials", type=int, default=5000, help="trials of the final greedy policy")
+    parser.add_argument("--action-set", default="goal", choices=m2.ACTION_SETS,
+                        help="how s_d is chosen for Eq. (3) (see sensorseg_jax.methods.method2)")
+    parser.add_argument("--chunk", type=int, default=10, help="trials per jitted call (progress bar)")
+    return parser
+
+
+def build_config(args) -> m2.Method2Config:
+    cfg = m2.Method2Config(num_trials=args.trials, action_set=args.action_set)
+    if args.smoke:
+        cfg = cfg.replace(data_capacity=512, region_capacity=16, max_splits=4)
+    return cfg.validate()
+
+
+def smoke_overrides(args):
+    if args.smoke:
+        args.trials = min(args.trials, 30)
+        args.eval_trials = min(args.eval_trials, 100)
+    return args
+
+
+def train_with_progress(trainer: m2.Trainer, key, num_trials: int, chunk: int, desc: str,
+                        snapshot_at: int | None = None):
+    """Run the learner in jitted chunks of trials under a tqdm bar.
+
+    Returns (learner, metrics as numpy arrays over all trials, learner after
+    `snapshot_at` trials or None). Chunking does not change the run (trial t draws
+    from fold_in(key, t)).
+    """
+    run = jax.jit(trainer.run)
+    learner, parts, snapshot = trainer.init(), [], None
+    bounds = list(range(0, num_trials, chunk)) + [num_trials]
+    if snapshot_at is not None and 0 < snapshot_at < num_trials and snapshot_at not in bounds:
+        bounds = sorted(set(bounds) | {snapshot_at})
+    with tqdm(total=num_trials, desc=desc, unit="trial") as bar:
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
+            learner, metrics = run(learner, key, jnp.arange(lo, hi))
+            parts.append(jax.tree.map(np.asarray, metrics))
+            if hi == snapshot_at:
+                snapshot = learner
+            bar.update(hi - lo)
+            bar.set_postfix(states=int(parts[-1].num_states[-1]), data=int(parts[-1].num_data[-1]),
+                            goals=int(sum(int(p.success.sum()) for p in parts)))
+    metrics = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+    return learner, metrics, snapshot
+
+
+def last20(success) -> np.ndarray:
+    """Successes among the last 20 trials (fewer at the start), per trial: the paper's Fig. 13."""
+    c = np.concatenate([[0], np.cumsum(np.asarray(success, np.int64))])
+    i = np.arange(1, len(success) + 1)
+    return c[i] - c[np.maximum(i - 20, 0)]
+
+
+def per_trial_payload(metrics) -> dict:
+    return {
+        "trials": int(len(metrics.success)),
+        "success": metrics.success.astype(int).tolist(),
+        "success_last20": last20(metrics.success).tolist(),
+        "num_states": metrics.num_states.tolist(),
+        "num_observed_states": metrics.num_observed_states.tolist(),
+        "num_data_per_trial": metrics.num_data.tolist(),
+        "ticks_per_trial": metrics.ticks.tolist(),
+        "final_num_states": int(metrics.num_states[-1]),
+        "final_num_observed_states": int(metrics.num_observed_states[-1]),
+        "num_data": int(metrics.num_data[-1]),
+        "search_ticks": int(metrics.ticks.sum()),
+        "learning_successes": int(metrics.success.sum()),
+        "splits": {"policy_a": int(metrics.splits_a.sum()), "policy_b": int(metrics.splits_b.sum()),
+                   "refused": int(metrics.refused.sum())},
+    }
+
+
+def plot_learning(path: Path, metrics, title: str, change_trial: int | None = None) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trials = np.arange(1, len(metrics.success) + 1)
+    fig, ax = plt.subplots(figsize=(7.5, 4.0))
+    ax.plot(trials, last20(metrics.success), color="tab:blue", lw=1.0, label="successes in the last 20 trials")
+    ax.set_xlabel("trial")
+    ax.set_ylabel("successes in the last 20 trials", color="tab:blue")
+    ax.set_ylim(0, 20)
+    ax2 = ax.twinx()
+    ax2.plot(trials, metrics.num_states, color="tab:red", lw=1.5, label="number of states")
+    ax2.set_ylabel("number of states", color="tab:red")
+    ax2.set_ylim(0, max(int(metrics.num_states.max()) + 2, 5))
+    if change_trial is not None:
+        ax.axvline(change_trial, color="k", ls="--", lw=1)
+        ax.text(change_trial, 19, " ball diameter x2", va="top", fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def abbreviation(name: str) -> str:
+    """forward -> F, fwd_left -> FL, back_right -> BR, spin_left -> SL."""
+    return "".join(part[0].upper() for part in name.split("_"))
+
+
+def state_slice(policy: m2.Method2Policy, scene, n1: int = 136, n3: int = 121):
+    """States and the greedy first primitive over (x1, x3), x2 = x4 = x5 = 0, both in view."""
+    (lo1, hi1), (lo3, hi3) = scene.feature_ranges[0], scene.feature_ranges[2]
+    x1, x3 = np.linspace(lo1, hi1, n1), np.linspace(lo3, hi3, n3)
+    g1, g3 = np.meshgrid(x1, x3)
+    x = np.zeros(g1.shape + (scene.obs_dim,), np.float32)
+    x[..., 0], x[..., 2] = g1, g3
+    obs = Obs(x=jnp.asarray(x.reshape(-1, scene.obs_dim)), visible=jnp.ones((x1.size * x3.size, 2), bool),
+              side=jnp.ones((x1.size * x3.size, 2), jnp.int32))
+
+    def one(o):
+        prim, carry = policy.act(policy.init(o), o, jax.random.PRNGKey(0))
+        return carry.state, prim, carry.action
+
+    states, prims, actions = jax.jit(jax.vmap(one))(obs)
+    shape = g1.shape
+    return x1, x3, np.asarray(states).reshape(shape), np.asarray(prims).reshape(shape), \
+        np.asarray(actions).reshape(shape)
+
+
+def plot_state_slice(path: Path, policy: m2.Method2Policy, scene, title: str) -> dict:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x1, x3, states, prims, actions = state_slice(policy, scene)
+    R, M = policy.target_ok.shape[0], policy.num_primitives
+    names = [abbreviation(n) for n in scene.primitive_names]
+    fig, ax = plt.subplots(figsize=(6.5, 5.5))
+    ids = np.unique(states)
+    remap = np.searchsorted(ids, states)
+    ax.imshow(remap, origin="lower", aspect="auto", cmap="tab20", interpolation="nearest",
+              extent=(x1[0], x1[-1], x3[0], x3[-1]), alpha=0.55)
+    ax.contour(x1, x3, remap, levels=np.arange(len(ids)) + 0.5, colors="k", linewidths=0.6)
+    for k in ids:
+        sel = states == k
+        if sel.sum() < 12:
+            continue
+        rows, cols = np.nonzero(sel)
+        i, j = int(np.median(rows)), int(np.median(cols))
+        a = int(np.bincount(actions[sel]).argmax())
+        p = names[int(np.bincount(prims[sel]).argmax())]
+        label = p if R <= a < R + M else (f"{p}*" if a == R + M else f"{p}>{a}")
+        ax.text(x1[j], x3[i], f"{k}\n{label}", ha="center", va="center", fontsize=7)
+    # Representatives near the slice (ball and goal roughly centred, goal roughly frontal).
+    z = np.asarray(policy.data.s)
+    near = np.asarray(policy.data.valid & policy.data.observed) & (np.abs(z[:, 1]) < 0.05) \
+        & (np.abs(z[:, 3]) < 0.05) & (np.abs(z[:, 4]) < 0.1)
+    scale = np.asarray(scene.feature_scale)
+    ax.scatter(z[near, 0] * scale[0], z[near, 2] * scale[2], s=4, c="k", alpha=0.5,
+               label="representatives near the slice")
+    ax.set_xlabel(scene.feature_names[0] + " [px]")
+    ax.set_ylabel(scene.feature_names[2] + " [px]")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {"states_in_slice": int(len(ids)), "representatives_near_slice": int(near.sum())}
+
+
+def evaluate_policy(scene, params, learner, cfg, num_trials: int, seed: int) -> dict:
+    policy = m2.Method2Policy.from_learner(learner, scene, cfg)
+    starts = make_starts(scene, params, num_trials, seed)
+    t0 = time.perf_counter()
+    out = evaluate(scene, params, starts, policy, seed)
+    out["eval_wall_seconds"] = time.perf_counter() - t0
+    return out
+
+
+def main(argv=None) -> dict:
+    parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110)
+    args = smoke_overrides(parser.parse_args(argv))
+    started = time.perf_counter()
+    scene = make_scene(args.scene)
+    params = scene.default_params()
+    cfg = build_config(args)
+    trainer = m2.make_trainer(cfg, scene, params)
+    t0 = time.perf_counter()
+    learner, metrics, _ = train_with_progress(trainer, jax.random.PRNGKey(args.seed), args.trials,
+                                              args.chunk, "method 2")
+    train_wall = time.perf_counter() - t0
+    capacity = m2.check_capacity(cfg, metrics)
+    ev = evaluate_policy(scene, params, learner, cfg, args.eval_trials, args.seed + 1)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = per_trial_payload(metrics)
+    policy = m2.Method2Policy.from_learner(learner, scene, cfg)
+    plot_learning(out / "fig13.png", metrics,
+                  f"Method 2 on the {args.scene} scene: successes in the last 20 trials and states")
+    slice_info = plot_state_slice(out / "fig14.png", policy, scene,
+                                  f"Method 2 states after {args.trials} trials, x2 = x4 = x5 = 0\n"
+                                  "label: state id, greedy primitive (* = by Eq. (3), goal approach)")
+    payload.update({
+        "success_rate": ev["success_rate"], "success_ci95": ev["success_ci95"], "eval": ev,
+        "goal_views_seen": float(learner.goal_count), "fig14": slice_info, "capacity": capacity,
+        "scene": args.scene, "seed": args.seed, "smoke": args.smoke, "config": cfg,
+        "train_wall_seconds": train_wall, "figures": ["fig13.png", "fig14.png"],
+    })
+    path = finish(out, payload, started)
+    print(f"method 2, {args.trials} trials on {args.scene}: {payload['learning_successes']} goals while "
+          f"learning, {payload['final_num_states']} states ({payload['final_num_observed_states']} with ball "
+          f"and goal in view), {payload['num_data']} data, {payload['search_ticks']} ticks; greedy policy "
+          f"success {ev['success_rate']:.3f} over {ev['trials']} trials -> {path}")
+    return payload
+
+
+if __name__ == "__main__":
+    main()

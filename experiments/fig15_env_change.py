@@ -1,0 +1,104 @@
+"""Fig. 15: method 2 when the ball diameter suddenly doubles at trial 500.
+
+The scene params switch to `ball_diameter * 2` from trial `--change-trial` on; the
+learner is not told. Recovery: the first trial after the change at which the success
+rate over the last `--window` trials (all after the change) is back to the rate of the
+`--window` trials before the change; reported as trials after the change (null if never).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from experiments.common import base_parser, finish
+from experiments.fig13_incremental import (add_common_args, build_config, evaluate_policy, last20,
+                                           per_trial_payload, plot_learning, smoke_overrides,
+                                           train_with_progress)
+from sensorseg_jax.methods import method2 as m2
+from sensorseg_jax.scenes import make_scene
+
+NAME = "fig15_env_change"
+
+
+def recovery(success, change_trial: int, window: int) -> dict:
+    """Trials after the change until the windowed success rate is back to its pre-change level."""
+    s = np.asarray(success, float)
+    before = s[max(change_trial - window, 0):change_trial]
+    pre = float(before.mean()) if before.size else 0.0
+    after = s[change_trial:]
+    back = None
+    for k in range(window, after.size + 1):
+        if after[k - window:k].mean() >= pre:
+            back = k
+            break
+    l20 = last20(s)[change_trial + 19:] if s.size >= change_trial + 20 else np.array([])
+    return {
+        "window": window,
+        "rate_before": pre,
+        "rate_first_window_after": float(after[:window].mean()) if after.size >= window else None,
+        "rate_last_window": float(s[-window:].mean()),
+        "recovered_after_trials": back,
+        "min_success_last20_after": int(l20.min()) if l20.size else None,
+    }
+
+
+def main(argv=None) -> dict:
+    parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110)
+    parser.add_argument("--change-trial", type=int, default=500, help="first trial with the doubled ball")
+    parser.add_argument("--window", type=int, default=50, help="trials per success-rate window")
+    parser.add_argument("--change-eval-trials", type=int, default=1000,
+                        help="evaluation trials of the policy held at the change")
+    args = smoke_overrides(parser.parse_args(argv))
+    if args.smoke:
+        args.change_trial, args.window = min(args.change_trial, 20), min(args.window, 5)
+        args.change_eval_trials = min(args.change_eval_trials, 50)
+    if not 0 < args.change_trial < args.trials:
+        parser.error(f"--change-trial={args.change_trial} must be inside (0, --trials={args.trials})")
+    started = time.perf_counter()
+    scene = make_scene(args.scene)
+    params = scene.default_params()
+    after = params.replace(ball_diameter=2.0 * params.ball_diameter)
+    cfg = build_config(args)
+    trainer = m2.make_trainer(cfg, scene, params, params_after=after, change_trial=args.change_trial)
+    t0 = time.perf_counter()
+    learner, metrics, at_change = train_with_progress(trainer, jax.random.PRNGKey(args.seed), args.trials,
+                                                      args.chunk, "method 2, ball x2", args.change_trial)
+    train_wall = time.perf_counter() - t0
+    capacity = m2.check_capacity(cfg, metrics)
+    ev = evaluate_policy(scene, after, learner, cfg, args.eval_trials, args.seed + 1)
+    held_old = evaluate_policy(scene, params, at_change, cfg, args.change_eval_trials, args.seed + 2)
+    held_new = evaluate_policy(scene, after, at_change, cfg, args.change_eval_trials, args.seed + 2)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = per_trial_payload(metrics)
+    rec = recovery(metrics.success, args.change_trial, args.window)
+    plot_learning(out / "fig15.png", metrics,
+                  f"Method 2, {args.scene} scene: ball diameter doubled at trial {args.change_trial}",
+                  change_trial=args.change_trial)
+    payload.update({
+        "change_trial": args.change_trial,
+        "ball_diameter_before": float(params.ball_diameter), "ball_diameter_after": float(after.ball_diameter),
+        "recovery": rec,
+        "num_states_at_change": int(metrics.num_states[args.change_trial - 1]),
+        "success_rate": ev["success_rate"], "success_ci95": ev["success_ci95"], "eval": ev,
+        "policy_at_change": {"old_ball": held_old, "new_ball": held_new},
+        "capacity": capacity, "scene": args.scene, "seed": args.seed, "smoke": args.smoke, "config": cfg,
+        "train_wall_seconds": train_wall, "figures": ["fig15.png"],
+    })
+    path = finish(out, payload, started)
+    back = rec["recovered_after_trials"]
+    print(f"method 2, ball diameter x2 at trial {args.change_trial}: success rate {rec['rate_before']:.2f} in the "
+          f"{args.window} trials before, {rec['rate_first_window_after']} in the {args.window} after; "
+          f"back to the pre-change rate {'after ' + str(back) + ' trials' if back else 'never'}; states "
+          f"{payload['num_states_at_change']} -> {payload['final_num_states']}. Policy held at the change: "
+          f"{held_old['success_rate']:.3f} (old ball) / {held_new['success_rate']:.3f} (new ball); final "
+          f"greedy policy {ev['success_rate']:.3f} over {ev['trials']} trials (new ball) -> {path}")
+    return payload
+
+
+if __name__ == "__main__":
+    main()
