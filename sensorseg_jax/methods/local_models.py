@@ -61,28 +61,33 @@ def empty_data(capacity: int, dim: int) -> DataSet:
 
 
 def sq_dists(points, q):
-    """Squared (weighted = normalised) distances from every point to q."""
-    return jnp.sum((points - q) ** 2, axis=-1)
+    """Squared (weighted = normalised) distances from every point to q.
+
+    Summed one feature at a time: the vectorised axis is then the points, which runs
+    about 4x faster on CPU than a reduction over the short feature axis.
+    """
+    return sum((points[..., k] - q[..., k]) ** 2 for k in range(points.shape[-1]))
 
 
-def nearest(data: DataSet, q, mask=None):
-    """Index of the nearest valid datum (restricted to `mask`) and its squared distance."""
+def nearest(data: DataSet, q, mask=None, d2=None):
+    """Index of the nearest valid datum (restricted to `mask`) and its squared distance.
+    `d2`: the squared distances from q to every slot, when the caller has them already."""
     ok = data.valid if mask is None else data.valid & mask
-    d2 = jnp.where(ok, sq_dists(data.s, q), _BIG)
+    d2 = jnp.where(ok, sq_dists(data.s, q) if d2 is None else d2, _BIG)
     i = jnp.argmin(d2)
     return i, d2[i]
 
 
-def classify(data: DataSet, q):
+def classify(data: DataSet, q, d2=None):
     """State of a sensor vector: the region of its nearest representative (0 with no data)."""
-    i, _ = nearest(data, q)
+    i, _ = nearest(data, q, d2=d2)
     return jnp.where(jnp.any(data.valid), data.region[i], 0).astype(jnp.int32)
 
 
-def add_datum(data: DataSet, s, sdot, m, region, observed, tag, eps, beta, enabled=True):
+def add_datum(data: DataSet, s, sdot, m, region, observed, tag, eps, beta, enabled=True, d2=None):
     """The merge rule (module docstring). Returns (data, index touched or -1)."""
     same = data.valid & (data.m == m)
-    j, d2 = nearest(data, s, data.m == m)
+    j, d2 = nearest(data, s, data.m == m, d2)
     has_same = jnp.any(same)
     full = jnp.all(data.valid)
     merge = enabled & has_same & ((d2 < eps * eps) | full)
@@ -110,10 +115,14 @@ def add_datum(data: DataSet, s, sdot, m, region, observed, tag, eps, beta, enabl
 
 
 def label_outcome(data: DataSet, tag, goal, enabled=True) -> DataSet:
-    """Policy B bookkeeping: the action `tag` ended in the goal (or not); mark its data."""
-    hit = data.valid & (data.tag == tag) & enabled
-    g = jnp.asarray(goal, jnp.float32)
-    return data.replace(goal=data.goal + hit * g, other=data.other + hit * (1.0 - g))
+    """Policy B bookkeeping: the action `tag` ended in the goal (or not); mark its data.
+    (A `cond`, so that one learner skips the pass over the data when nothing ended.)"""
+    def mark(d):
+        hit = d.valid & (d.tag == tag)
+        g = jnp.asarray(goal, jnp.float32)
+        return d.replace(goal=d.goal + hit * g, other=d.other + hit * (1.0 - g))
+
+    return jax.lax.cond(jnp.asarray(enabled), mark, lambda d: d, data)
 
 
 # --- local linear models ---------------------------------------------------------------

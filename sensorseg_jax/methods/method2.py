@@ -27,20 +27,24 @@ Per tick of a trial:
        state k", s_d = the centroid of state k's observed data; repeated primitives only
        where the models cannot apply (an object out of view) or no other state exists.
      - "primitives": no Eq. (3) at all (ablation).
-     In our runs "targets" learned far less than "goal" (see the experiments' reports):
-     the greedy gradient rule stalls between states it cannot reach in a straight line.
+     "goal" departs from the paper in also offering repeated primitives where the models
+     apply: with "targets" the learner hardly learned (one seed, 600 trials, 500
+     evaluation starts: "goal" 25 %, "primitives" 16 %, "targets" 0.2 % success); the
+     greedy gradient rule stalls between states it cannot reach in a straight line.
   5. the tick's datum (primitive, z, z' - z) goes through the merge rule; a tick where an
      object appears or disappears is a jump, not a gradient, and is not recorded.
 At the end of a trial: a goal gives reward 1 (terminal); a time-out -0.1 with
 bootstrap (it only truncates the trial); a ball or robot out ends the trial with the
-value of "-0.1 for ever", -0.1 / (1 - gamma): the paper's "-0.1 otherwise" read over
-the trials that would have followed, because a failure that cost only one -0.1 would
-make leaving the field the cheapest way to stop paying -0.1 per action. The data of each finished action are
-labelled "led to the goal" or "led elsewhere" (policy B); the models are refitted
-and regions split (policies A and B, `local_models.segment`); after a split the new
-Q is initialised from the old one by Eqs. (4)/(5) through the matrix T of
-representatives moving from old to new states. The target-action axis of Q is
-mapped with the same weights (our extension: those actions name states too).
+value of "-0.1 for ever", -0.1 / (1 - gamma). That is the paper's "-0.1 otherwise"
+read over the trials that would have followed: a failure that cost a single -0.1
+would make leaving the field the cheapest way to stop paying -0.1 per action (in
+our first runs, with a single -0.1 and gamma = 0.9, the greedy policy drove the
+robot out of the field in 68 % of the evaluation trials). The data of each
+finished action are labelled "led to the goal" or "led elsewhere" (policy B); the
+models are refitted and regions split (policies A and B, `local_models.segment`);
+after a split the new Q is initialised from the old one by Eqs. (4)/(5) through the
+matrix T of representatives moving from old to new states. The target-action axis
+of Q is mapped with the same weights (our extension: those actions name states too).
 """
 from __future__ import annotations
 
@@ -80,7 +84,7 @@ class Method2Config:
     reward_step: float = -0.1     # every other action
     max_action_ticks: int = 60    # an action that has not left its state by then ends (~2 s)
     replan: bool = True           # Eq. (3) every tick; False: once per action, then repeated
-    data_capacity: int = static(4096)
+    data_capacity: int = static(6144)
     region_capacity: int = static(64)
     num_trials: int = static(1110)
     max_splits: int = static(16)  # split tries per end-of-trial segmentation
@@ -325,7 +329,8 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             k, k_act = jax.random.split(k)
             z = enc(st.obs)
             last_seen = jnp.where(st.obs.observed, z, last_seen)
-            r = lm.classify(L.data, z)
+            d2 = lm.sq_dists(L.data.s, z)  # shared by the classification and the merge rule
+            r = lm.classify(L.data, z, d2)
             changed = first | (r != cur_r) | (a_ticks >= cfg.max_action_ticks)
             mask = mask_at(L, r, z, st.obs)
             finish = changed & ~first
@@ -343,17 +348,21 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             z2 = enc(nst.obs)
             keep = same_visibility(st.obs, nst.obs) & (nst.event == RUNNING)
             data, _ = lm.add_datum(data, z, z2 - z, prim, r, st.obs.observed, act_id,
-                                   cfg.eps, cfg.beta, keep)
+                                   cfg.eps, cfg.beta, keep, d2)
             # The trial ended during this tick: the last action's terminal update.
             done = nst.event != RUNNING
             goal = nst.event == GOAL
-            r2 = lm.classify(data, z2)
-            mask2 = mask_at(L, r2, z2, nst.obs)
-            # A time-out only truncates the trial (bootstrap); a failure is worth "-0.1 for ever".
-            boot = jnp.where(nst.event == TIMEOUT, cfg.gamma * masked_max(Q[r2], mask2),
-                             cfg.gamma * cfg.reward_step / (1.0 - cfg.gamma))
-            target = jnp.where(goal, cfg.reward_goal, cfg.reward_step + boot)
-            Q = _q_update(Q, cur_r, cur_a, target, cfg.alpha, done)
+
+            def terminal(Q):
+                r2 = lm.classify(data, z2)
+                mask2 = mask_at(L, r2, z2, nst.obs)
+                # A time-out only truncates the trial (bootstrap); a failure is worth "-0.1 for ever".
+                boot = jnp.where(nst.event == TIMEOUT, cfg.gamma * masked_max(Q[r2], mask2),
+                                 cfg.gamma * cfg.reward_step / (1.0 - cfg.gamma))
+                target = jnp.where(goal, cfg.reward_goal, cfg.reward_step + boot)
+                return _q_update(Q, cur_r, cur_a, target, cfg.alpha, True)
+
+            Q = jax.lax.cond(done, terminal, lambda Q: Q, Q)
             data = lm.label_outcome(data, act_id, goal, done)
             # The goal view: running mean of the last observed vector before each goal.
             n_g = L.goal_count + goal
