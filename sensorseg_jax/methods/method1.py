@@ -26,8 +26,8 @@ from sensorseg_jax.learning.policy import Policy
 from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.pytree import pytree_dataclass, static
-from sensorseg_jax.rollouts import GOAL_SCORED, REACHED, explore, random_rollouts
-from sensorseg_jax.scenes.base import Scene
+from sensorseg_jax.rollouts import REACHED, explore, random_rollouts
+from sensorseg_jax.scenes.base import GOAL, RUNNING, Scene
 from sensorseg_jax.sensing.obs import Obs, lost_code, num_lost_codes
 
 
@@ -41,10 +41,10 @@ class Method1Config:
     coverage_samples: int = static(16384)
     min_points: int = static(20)             # fewer successes for a primitive -> no state
     lost_rollouts: int = static(32768)       # rollouts that pick the action of each lost code
-    # Starts: fresh random resets (explore_envs = 0, the paper's sampling), or every
-    # state visited by explore_envs random-primitive runs of explore_ticks ticks,
-    # each tried once per stage (for 1-tick actions, whose first stage needs starts
-    # one tick from the goal: random resets essentially never are).
+    # Data: rollouts from fresh random resets (explore_envs = 0, the paper's sampling),
+    # or, for one-tick actions only, one-tick transitions from every state visited by
+    # explore_envs random-primitive runs of explore_ticks ticks (the first stage needs
+    # starts one tick from the goal, and random resets essentially never are).
     explore_envs: int = static(0)
     explore_ticks: int = static(100)
 
@@ -54,6 +54,9 @@ class Method1Config:
             check_batch_size(name, getattr(self, name))
         if self.explore_envs < 0:
             raise ParamError(f"explore_envs={self.explore_envs} must be >= 0")
+        if self.explore_envs and self.action_ticks != 1:
+            raise ParamError(f"explore_envs={self.explore_envs} needs action_ticks=1 (one-tick transitions), "
+                             f"got action_ticks={self.action_ticks}")
         if isinstance(self.action_ticks, (int, np.integer)) and self.action_ticks < 1:
             raise ParamError(f"action_ticks={self.action_ticks} must be >= 1")
         if isinstance(self.coverage_threshold, float) and not 0 < self.coverage_threshold <= 1:
@@ -162,56 +165,115 @@ def coverage_sample(scene: Scene, params, config: Method1Config, key):
     return scene.reset_batch(key, params, config.coverage_samples).obs.x
 
 
+def _add_stage(bs: BuildState, config: Method1Config, scale, x, prims, success, dest, ticks, cover_x):
+    """Fit one ellipsoid per primitive to the successful start vectors; update everything.
+
+    `dest`: the slot each success arrived in (the slot count stands for the goal).
+    """
+    A = bs.stage_points.shape[1]
+    k = jnp.minimum(bs.num_stages, config.max_stages - 1)
+
+    def fit_action(a):
+        return E.fit(x, success & (prims == a), scale, config.ridge, config.min_points)
+
+    mean, cov, whiten, ok = jax.vmap(fit_action)(jnp.arange(A))
+    base = k * A
+    new = E.Ellipsoids(
+        mean=jax.lax.dynamic_update_slice(bs.ells.mean, mean, (base, 0)),
+        cov=jax.lax.dynamic_update_slice(bs.ells.cov, cov, (base, 0, 0)),
+        whiten=jax.lax.dynamic_update_slice(bs.ells.whiten, whiten, (base, 0, 0)),
+        active=jax.lax.dynamic_update_slice(bs.ells.active, ok, (base,)),
+        rank=bs.ells.rank)
+    added = jnp.any(ok)
+    # Transition graph: where the successes of each new state arrived.
+    counted = success & ok[prims]
+    trans = bs.transitions.at[base + prims, dest].add(counted.astype(jnp.int32))
+    ells = jax.tree.map(lambda a, b: jnp.where(added, a, b), new, bs.ells)
+    cover = jnp.mean(E.inside_any_batch(ells, cover_x))
+    points = jax.vmap(lambda a: jnp.sum(success & (prims == a)))(jnp.arange(A)).astype(jnp.int32)
+    record = ~bs.finished
+    return BuildState(
+        ells=ells,
+        transitions=jnp.where(added, trans, bs.transitions),
+        stage_ticks=bs.stage_ticks.at[k].set(jnp.where(record, ticks, bs.stage_ticks[k])),
+        stage_points=bs.stage_points.at[k].set(jnp.where(record, points, bs.stage_points[k])),
+        coverage=bs.coverage.at[k].set(jnp.where(record & added, cover, bs.coverage[k])),
+        num_stages=bs.num_stages + (record & added).astype(jnp.int32),
+        finished=bs.finished | ~added | (cover >= config.coverage_threshold)
+        | (bs.num_stages + 1 >= config.max_stages))
+
+
 def make_stage(scene: Scene, params, config: Method1Config):
-    """One stage of construction as a pure function (BuildState, key, cover_x) -> BuildState."""
-    A = scene.num_primitives
+    """One stage of construction from fresh random starts: (BuildState, key, cover_x) -> BuildState."""
     scale = jnp.asarray(scene.feature_scale)
 
-    def stage(bs: BuildState, key, cover_x, order=None, starts=None) -> BuildState:
-        """`order`: the slots to check every tick (`compact_order`; default all).
-        `starts`: given start states (exploration) instead of fresh resets."""
+    def stage(bs: BuildState, key, cover_x, order=None) -> BuildState:
+        """`order`: the slots to check every tick (`compact_order`; default all)."""
         order = jnp.arange(bs.ells.active.shape[0], dtype=jnp.int32) if order is None else order
         zone = jax.tree.map(lambda a: a[order], bs.ells)
-        k = jnp.minimum(bs.num_stages, config.max_stages - 1)
         limit = jnp.where(bs.finished, 0, config.action_ticks)
-        num = config.rollouts_per_stage if starts is None else starts.t.shape[0]
-        res, prims, keep = random_rollouts(scene, params, key, num, limit, stop_fn=in_zone, stop_args=zone,
-                                           start_filter=in_zone, starts=starts)
+        res, prims, keep = random_rollouts(scene, params, key, config.rollouts_per_stage, limit,
+                                           stop_fn=in_zone, stop_args=zone, start_filter=in_zone)
         success = res.success & keep & res.start_obs.observed & ~bs.finished
-
-        def fit_action(a):
-            return E.fit(res.start_obs.x, success & (prims == a), scale, config.ridge, config.min_points)
-
-        mean, cov, whiten, ok = jax.vmap(fit_action)(jnp.arange(A))
-        base = k * A
-        new = E.Ellipsoids(
-            mean=jax.lax.dynamic_update_slice(bs.ells.mean, mean, (base, 0)),
-            cov=jax.lax.dynamic_update_slice(bs.ells.cov, cov, (base, 0, 0)),
-            whiten=jax.lax.dynamic_update_slice(bs.ells.whiten, whiten, (base, 0, 0)),
-            active=jax.lax.dynamic_update_slice(bs.ells.active, ok, (base,)),
-            rank=bs.ells.rank)
-        added = jnp.any(ok)
-        # Transition graph: where each success of a new state ended (an old slot, or the goal).
-        slots = bs.ells.active.shape[0]
         end_local, _ = E.classify_batch(zone, res.final.obs.x)
-        end_slot = order[end_local]
-        dest = jnp.where(res.outcome == REACHED, end_slot, slots)
-        src = base + prims
-        counted = success & ok[prims] & ((res.outcome == REACHED) | (res.outcome == GOAL_SCORED))
-        trans = bs.transitions.at[src, dest].add(counted.astype(jnp.int32))
-        ells = jax.tree.map(lambda a, b: jnp.where(added, a, b), new, bs.ells)
-        cover = jnp.mean(E.inside_any_batch(ells, cover_x))
-        points = jax.vmap(lambda a: jnp.sum(success & (prims == a)))(jnp.arange(A)).astype(jnp.int32)
-        record = ~bs.finished
-        return BuildState(
-            ells=ells,
-            transitions=jnp.where(added, trans, bs.transitions),
-            stage_ticks=bs.stage_ticks.at[k].set(jnp.where(record, jnp.sum(res.ticks), bs.stage_ticks[k])),
-            stage_points=bs.stage_points.at[k].set(jnp.where(record, points, bs.stage_points[k])),
-            coverage=bs.coverage.at[k].set(jnp.where(record & added, cover, bs.coverage[k])),
-            num_stages=bs.num_stages + (record & added).astype(jnp.int32),
-            finished=bs.finished | ~added | (cover >= config.coverage_threshold)
-            | (bs.num_stages + 1 >= config.max_stages))
+        dest = jnp.where(res.outcome == REACHED, order[end_local], bs.ells.active.shape[0])
+        return _add_stage(bs, config, scale, res.start_obs.x, prims, success, dest, jnp.sum(res.ticks), cover_x)
+
+    return stage
+
+
+@pytree_dataclass
+class Transitions:
+    """One-tick transitions (x, a, x') from the states an exploration run visited."""
+
+    x: jnp.ndarray            # f32[N, m] start vector
+    prim: jnp.ndarray         # i32[N] the primitive taken for one tick
+    x_next: jnp.ndarray       # f32[N, m]
+    valid: jnp.ndarray        # bool[N] start running with ball and goal observed
+    next_observed: jnp.ndarray
+    goal: jnp.ndarray         # bool[N] the tick scored
+    start_in: jnp.ndarray     # bool[N] start already inside a state
+    next_slot: jnp.ndarray    # i32[N] slot owning x' (-1: none yet)
+
+
+def collect_transitions(scene: Scene, params, config: Method1Config, key):
+    """Explore (random primitives, each repeated), then one random primitive for one tick from
+    every visited state. Returns (Transitions, ticks simulated)."""
+    k_explore, k_prim = jax.random.split(key)
+    pool, explore_ticks = explore(scene, params, k_explore, config.explore_envs, config.explore_ticks)
+    n = pool.t.shape[0]
+    prims = jax.random.randint(k_prim, (n,), 0, scene.num_primitives)
+    nxt = scene.step_batch(pool, prims, params)
+    valid = (pool.event == RUNNING) & pool.obs.observed
+    data = Transitions(x=pool.obs.x, prim=prims, x_next=nxt.obs.x, valid=valid,
+                       next_observed=nxt.obs.observed, goal=nxt.event == GOAL,
+                       start_in=jnp.zeros(n, bool), next_slot=jnp.full(n, -1, jnp.int32))
+    return data, explore_ticks + jnp.sum(pool.event == RUNNING)
+
+
+def make_transition_stage(scene: Scene, params, config: Method1Config):
+    """One stage with one-tick actions, from a fixed set of `Transitions`.
+
+    S_k^a = start vectors from which one tick of `a` reached Z_{k-1} (or the goal).
+    Membership of starts and successors is kept incrementally: each stage tests
+    only its own new ellipsoids, and the first stage to contain x' owns it.
+    """
+    scale = jnp.asarray(scene.feature_scale)
+    A = scene.num_primitives
+
+    def stage(bs: BuildState, data: Transitions, cover_x):
+        slots = bs.ells.active.shape[0]
+        success = data.valid & ~data.start_in & (data.goal | (data.next_slot >= 0)) & ~bs.finished
+        dest = jnp.where(data.goal, slots, data.next_slot)
+        base = jnp.minimum(bs.num_stages, config.max_stages - 1) * A
+        out = _add_stage(bs, config, scale, data.x, data.prim, success, dest, jnp.int32(0), cover_x)
+        new = jax.tree.map(lambda a: jax.lax.dynamic_slice_in_dim(a, base, A), out.ells)
+        new = new.replace(active=new.active & (out.num_stages > bs.num_stages))
+        local, inside = E.classify_batch(new, data.x_next)
+        fresh = (data.next_slot < 0) & inside & data.next_observed
+        data = data.replace(start_in=data.start_in | E.inside_any_batch(new, data.x),
+                            next_slot=jnp.where(fresh, base + local, data.next_slot))
+        return out, data
 
     return stage
 
@@ -270,17 +332,21 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
 
     k_cover, k_stages, k_lost, k_explore = jax.random.split(key, 4)
     cover_x = jax.jit(lambda k: coverage_sample(scene, params, config, k))(k_cover)
-    stage = jax.jit(make_stage(scene, params, config))
     bs = init_build(scene, config)
-    starts, explore_ticks = None, 0
+    data, explore_ticks = None, 0
     if config.explore_envs:
-        starts, explore_ticks = jax.jit(lambda k: explore(scene, params, k, config.explore_envs,
-                                                          config.explore_ticks))(k_explore)
+        data, explore_ticks = jax.jit(lambda k: collect_transitions(scene, params, config, k))(k_explore)
+        stage = jax.jit(make_transition_stage(scene, params, config))
+    else:
+        stage = jax.jit(make_stage(scene, params, config))
     bar = tqdm(total=config.max_stages, desc=f"method 1 ({config.action_ticks}-tick actions)",
                unit="stage", disable=not progress, leave=False)
     for k in jax.random.split(k_stages, config.max_stages):
-        size = 1 << max(int(bs.ells.active.sum()) - 1, 0).bit_length()  # next power of two
-        bs = stage(bs, k, cover_x, E.compact_order(bs.ells, size), starts)
+        if data is not None:
+            bs, data = stage(bs, data, cover_x)
+        else:
+            size = 1 << max(int(bs.ells.active.sum()) - 1, 0).bit_length()  # next power of two
+            bs = stage(bs, k, cover_x, E.compact_order(bs.ells, size))
         bar.update(1)
         bar.set_postfix(states=int(bs.ells.active.sum()), coverage=f"{float(bs.coverage[max(int(bs.num_stages) - 1, 0)]):.3f}")
         if bool(bs.finished):
