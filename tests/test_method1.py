@@ -96,3 +96,19 @@ def test_config_errors_name_the_field():
         M.Method1Config(action_ticks=0).validate()
     with pytest.raises(ParamError, match="coverage_threshold"):
         M.Method1Config(coverage_threshold=1.5).validate()
+
+
+def test_one_tick_states_from_transitions_hug_the_goal():
+    cfg = M.Method1Config(action_ticks=1, explore_envs=2048, explore_ticks=100, max_stages=3,
+                          coverage_samples=2048, lost_rollouts=16, min_points=10)
+    result = M.build(SCENE, PARAMS, cfg, jax.random.PRNGKey(0), progress=False)
+    centre, r = PARAMS.size / 2, PARAMS.goal_radius
+    stage1 = dict(stage_states(result, 1))
+    assert set(stage1) == {"up", "down", "left", "right"}
+    # one unit move from the goal circle: the state sits within about one step of its edge
+    assert centre - r - 1.5 < stage1["up"][1] < centre - r + 0.5
+    assert centre + r - 0.5 < stage1["down"][1] < centre + r + 1.5
+    summary = M.summary(SCENE, cfg, result)
+    assert summary["explore_ticks"] > 0 and summary["search_ticks"] >= summary["explore_ticks"]
+    with pytest.raises(ParamError, match="action_ticks"):
+        M.Method1Config(explore_envs=16, action_ticks=5).validate()
