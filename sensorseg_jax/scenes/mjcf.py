@@ -68,7 +68,8 @@ class MjxParams:
 
     substeps: int = static(4)           # physics steps per 33 ms tick (timestep = tick / substeps)
     solver_iterations: int = static(3)  # Newton iterations: 2 suffice for driving, impacts need 3
-    ls_iterations: int = static(4)      # line-search iterations per Newton step
+    ls_iterations: int = static(1)      # line search: one step converges here (trajectories identical
+                                        # to 4 steps, measured), and MJX runs them all: 1.5x faster
     robot_mass: float = 3.0             # kg, chassis (baked)
     ball_mass: float = 0.05             # kg: << robot, as the paper says
     wheel_radius: float = 0.03          # m (baked)

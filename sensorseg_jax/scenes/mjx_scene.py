@@ -22,6 +22,8 @@ disturbances, not a real robot.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -65,8 +67,12 @@ class MjxScene(Scene):
 
     def __init__(self, params: MjxSceneParams | None = None, standin: bool = False,
                  primitive_set: str | None = None):
+        physics = MjxParams.standin() if standin else MjxParams()
         if params is None:
-            params = MjxSceneParams(physics=MjxParams.standin()) if standin else MjxSceneParams()
+            params = MjxSceneParams(physics=physics)
+        elif not isinstance(params, MjxSceneParams):   # plain SoccerParams: add the physics
+            params = MjxSceneParams(**{f.name: getattr(params, f.name)
+                                       for f in dataclasses.fields(params)}, physics=physics)
         if primitive_set is not None:
             params = params.replace(primitive_set=primitive_set)
         self.params = params.validate()
