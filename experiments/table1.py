@@ -74,7 +74,7 @@ def run_previous_work(scene, params, cfg: Table1Config, key, starts, val_starts,
     policy_of = lambda q: G.GridQPolicy(thresholds=th, q=q)  # noqa: E731
     validate = lambda pol: ev.evaluate(scene, params, val_starts, pol)["success_rate"]  # noqa: E731
     q, log = QL.train(scene, params, lambda o: G.grid_state(th, o), G.NUM_STATES, policy_of,
-                      cfg.previous_work, key, validate, progress)
+                      cfg.previous_work, key, validate, progress, easiness=G.easiness)
     result = ev.evaluate(scene, params, starts, policy_of(q))
     return {"num_states": G.NUM_OBSERVED_STATES, "num_states_with_lost": G.NUM_STATES,
             "search_ticks": log["search_ticks"], **result, "learning": log}
@@ -148,12 +148,18 @@ def main(argv=None):
     parser.add_argument("--scene", default="paper", help="scene engine (see sensorseg_jax.scenes.scene_names())")
     parser.add_argument("--trials", type=int, default=None, help="evaluation trials per row (default 5000; 200 with --smoke)")
     parser.add_argument("--fresh", action="store_true", help="recompute rows even if saved ones match")
+    parser.add_argument("--easy-missions", type=int, default=0, metavar="TICKS",
+                        help="Q-learning baseline learns from easy missions (near ball and goal first), "
+                             "widening to all starts over this many ticks; 0 = off")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = parser.parse_args(argv)
     started = time.perf_counter()
     cfg = Table1Config.smoke(args.scene) if args.smoke else Table1Config(scene=args.scene)
     if args.trials is not None:
         cfg = dataclasses.replace(cfg, trials=args.trials)
+    if args.easy_missions:
+        cfg = dataclasses.replace(cfg, previous_work=dataclasses.replace(cfg.previous_work,
+                                                                        easy_ticks=args.easy_missions))
     rows = run_rows(cfg, args.seed, args.out, args.fresh, not args.no_progress)
     args.out.mkdir(parents=True, exist_ok=True)
     table1_figure(rows, PAPER, args.out / "table1.png")

@@ -89,3 +89,25 @@ def test_config_errors_name_the_field():
         QL.QConfig(num_envs=0).validate()
     with pytest.raises(ParamError, match="epsilon"):
         QL.QConfig(epsilon=1.5).validate()
+
+
+def test_easy_missions_need_an_easiness_and_rank_near_starts_first():
+    scene = make_scene("gridworld")
+    params = GridParams(size=20.0, goal_radius=3.0, trial_ticks=50)
+    cfg = QL.QConfig(num_envs=64, chunk_ticks=10, pool_size=128, budget_ticks=64 * 10 * 2,
+                     eval_every_ticks=64 * 10, val_trials=50, easy_ticks=64 * 10)
+    starts = ev.make_starts(scene, params, 50, seed=1)
+    validate = lambda pol: ev.evaluate(scene, params, starts, pol)["success_rate"]  # noqa: E731
+    with pytest.raises(ParamError, match="easiness"):
+        QL.train(scene, params, bin_state, 25, lambda q: BinQPolicy(q=q), cfg, jax.random.PRNGKey(0), validate,
+                 progress=False)
+    near = lambda o: -jnp.sum((o.x - 10.0) ** 2)  # noqa: E731
+    init, chunk = QL.make_chunk(scene, params, bin_state, 25, cfg, easiness=near)
+    carry = chunk(init(jax.random.PRNGKey(0)), 0.05)
+    # with only the easiest 5 % of starts, restarted trials begin next to the goal
+    restarted = np.asarray(carry.states.t) < cfg.chunk_ticks
+    dist = np.linalg.norm(np.asarray(carry.states.world)[restarted] - 10.0, axis=1)
+    assert restarted.any() and np.median(dist) < 6.0
+    q, log = QL.train(scene, params, bin_state, 25, lambda q: BinQPolicy(q=q), cfg, jax.random.PRNGKey(0),
+                      validate, progress=False, easiness=near)
+    assert log["search_ticks"] == cfg.budget_ticks

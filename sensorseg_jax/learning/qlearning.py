@@ -46,6 +46,11 @@ class QConfig:
     val_trials: int = static(1000)
     patience: int = static(3)
     tolerance: float = static(0.01)
+    # Learning from easy missions (Asada et al. 1995a), off when easy_ticks = 0: trials
+    # start from the easiest `easy_start` share of each pool of starts (by the caller's
+    # `easiness(obs)`), widening linearly to all starts over the first easy_ticks ticks.
+    easy_ticks: int = static(0)
+    easy_start: float = static(0.1)
 
     def validate(self) -> "QConfig":
         for name in ("num_envs", "chunk_ticks", "pool_size", "budget_ticks", "eval_every_ticks",
@@ -88,8 +93,12 @@ def epsilon_greedy(key, q, s, epsilon):
     return jnp.where(explore, random, jnp.argmax(q[s], axis=-1)).astype(jnp.int32)
 
 
-def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config: QConfig):
-    """Jittable `init(key) -> QCarry` and `chunk(carry) -> carry` (chunk_ticks ticks)."""
+def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config: QConfig,
+               easiness: Callable | None = None):
+    """Jittable `init(key) -> QCarry` and `chunk(carry, share) -> carry` (chunk_ticks ticks).
+
+    `share` in (0, 1]: trials restart from the easiest `share` of the pool (needs `easiness`).
+    """
     classify_batch = jax.vmap(classify)
     A = scene.num_primitives
 
@@ -102,7 +111,7 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
         return QCarry(states=states, state=s, primitive=prim, held=jnp.zeros_like(s), q=q, key=key,
                       transitions=jnp.int32(0), goals=jnp.int32(0))
 
-    def tick(c: QCarry, pool: SceneState, pool_s, key):
+    def tick(c: QCarry, pool: SceneState, pool_s, num_easy, key):
         k_pick, k_act = jax.random.split(key)
         states = scene.step_batch(c.states, c.primitive, params)
         held = c.held + 1
@@ -113,7 +122,7 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
         terminal = done & (states.event != TIMEOUT)  # a time-out is a cut, not an end: bootstrap
         q = q_update(c.q, c.state, c.primitive, reward, s_next, terminal, ended, config.alpha, config.gamma)
         # Finished trials restart from the pool of fresh starts.
-        pick = jax.random.randint(k_pick, done.shape, 0, pool.t.shape[0])
+        pick = jax.random.randint(k_pick, done.shape, 0, num_easy)
         fresh = jax.tree.map(lambda p: p[pick], pool)
         states = jax.tree.map(lambda f, s: jnp.where(done.reshape(done.shape + (1,) * (s.ndim - 1)), f, s),
                               fresh, states)
@@ -124,11 +133,15 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
                       q=q, key=c.key, transitions=c.transitions + jnp.sum(ended).astype(jnp.int32),
                       goals=c.goals + jnp.sum(reward > 0).astype(jnp.int32))
 
-    def chunk(c: QCarry) -> QCarry:
+    def chunk(c: QCarry, share=1.0) -> QCarry:
         key, k_pool, k_ticks = jax.random.split(c.key, 3)
         pool = scene.reset_batch(k_pool, params, config.pool_size)
+        if easiness is not None:  # easiest first, so the first num_easy are the easy missions
+            order = jnp.argsort(-jax.vmap(easiness)(pool.obs))
+            pool = jax.tree.map(lambda a: a[order], pool)
+        num_easy = jnp.clip(jnp.ceil(share * config.pool_size), 1, config.pool_size).astype(jnp.int32)
         pool_s = classify_batch(pool.obs)
-        c, _ = jax.lax.scan(lambda cc, k: (tick(cc, pool, pool_s, k), None), c,
+        c, _ = jax.lax.scan(lambda cc, k: (tick(cc, pool, pool_s, num_easy, k), None), c,
                             jax.random.split(k_ticks, config.chunk_ticks))
         return c.replace(key=key)
 
@@ -136,16 +149,19 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
 
 
 def train(scene: Scene, params, classify: Callable, num_states: int, make_policy: Callable,
-          config: QConfig, key, validate: Callable, progress: bool = True):
+          config: QConfig, key, validate: Callable, progress: bool = True, easiness: Callable | None = None):
     """Run chunks until the budget or the stopping rule. Returns (q, log dict).
 
     `make_policy(q)` builds the greedy policy; `validate(policy) -> success rate` measures
-    it on held-out starts.
+    it on held-out starts; `easiness(obs)` ranks starts for learning from easy missions.
+    The stopping rule only counts checks made once every start is in play.
     """
     config.validate()
+    if config.easy_ticks and easiness is None:
+        raise ParamError(f"easy_ticks={config.easy_ticks} needs an easiness(obs) function")
     from tqdm.auto import tqdm
 
-    init, chunk = make_chunk(scene, params, classify, num_states, config)
+    init, chunk = make_chunk(scene, params, classify, num_states, config, easiness if config.easy_ticks else None)
     carry = jax.jit(init)(key)
     chunk = jax.jit(chunk)
     ticks_per_chunk = config.num_envs * config.chunk_ticks
@@ -155,13 +171,17 @@ def train(scene: Scene, params, classify: Callable, num_states: int, make_policy
     bar = tqdm(total=max_chunks * ticks_per_chunk, desc="Q-learning (hand-designed grid)", unit="tick",
                unit_scale=True, disable=not progress, leave=False)
     for i in range(1, max_chunks + 1):
-        carry = chunk(carry)
+        share = min(1.0, config.easy_start + (1 - config.easy_start) * ticks / config.easy_ticks) \
+            if config.easy_ticks else 1.0
+        carry = chunk(carry, share)
         ticks += ticks_per_chunk
         bar.update(ticks_per_chunk)
         if i % chunks_per_eval == 0 or i == max_chunks:
             rate = float(validate(make_policy(carry.q)))
             curve.append({"ticks": ticks, "val_success_rate": rate})
             bar.set_postfix(val_success=f"{rate:.3f}")
+            if ticks < config.easy_ticks:
+                continue  # still on easy missions: no verdict yet
             if rate > best + config.tolerance:
                 best, stale = rate, 0
             else:

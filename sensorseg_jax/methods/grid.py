@@ -66,3 +66,13 @@ class GridQPolicy(Policy):
     def act(self, carry: Hold, obs: Obs, key):
         s = grid_state(self.thresholds, obs)
         return hold_until_state_changes(carry, s, lambda st: jnp.argmax(self.q[st]))
+
+
+def easiness(obs: Obs):
+    """How easy a start is for learning from easy missions: a big (near) ball and goal, both seen.
+
+    Hand-designed, like the grid itself: the sum of x1 and x3 over their ranges.
+    """
+    (b_lo, b_hi), (g_lo, g_hi) = FEATURE_RANGES[0], FEATURE_RANGES[2]
+    score = (obs.x[0] - b_lo) / (b_hi - b_lo) + (obs.x[2] - g_lo) / (g_hi - g_lo)
+    return jnp.where(obs.observed, score, -1.0)
