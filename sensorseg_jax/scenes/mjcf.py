@@ -406,8 +406,13 @@ def tunable_values(params: MjxSceneParams, xp=np) -> dict:
 
 def apply_to_mjmodel(model, params: MjxSceneParams) -> None:
     """Set `tunable_values` on a C `MjModel` in place (what MJX does per step)."""
+    apply_tunables(model, tunable_values(params))
+
+
+def apply_tunables(model, values: dict) -> None:
+    """Set a `tunable_values` dict (plain numbers) on a C `MjModel` in place."""
     idx = ModelIndex.of(model)
-    v = {k: float(np.asarray(x)) for k, x in tunable_values(params).items()}
+    v = {k: float(np.asarray(x)) for k, x in values.items()}
     model.opt.timestep = v["timestep"]
     for a in idx.actuators:
         model.actuator_dynprm[a, 0] = v["filter_lag"]
@@ -420,5 +425,5 @@ def apply_to_mjmodel(model, params: MjxSceneParams) -> None:
 
 
 __all__ = ["MjxParams", "MjxSceneParams", "build_mjcf", "build_model", "ModelIndex",
-           "tunable_values", "apply_to_mjmodel", "wheel_targets", "ball_damping", "fovy_deg",
+           "tunable_values", "apply_to_mjmodel", "apply_tunables", "wheel_targets", "ball_damping", "fovy_deg",
            "check_baked", "BAKED_FIELDS", "ROBOT_GROUP", "COLLISION_GROUP", "CAMERA_NAME"]
