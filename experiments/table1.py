@@ -27,7 +27,7 @@ from sensorseg_jax.methods import grid as G
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.plotting.states import table1_figure
 from sensorseg_jax.results import to_jsonable, write_json_atomic
-from sensorseg_jax.scenes import make_scene
+from sensorseg_jax.scenes import make_scene, scene_names
 
 PAPER = {
     "previous_work": {"num_states": 243, "search_ticks": 500_000_000, "success_rate": 0.774},
@@ -145,7 +145,7 @@ def markdown(rows, meta: str) -> str:
 
 def main(argv=None):
     parser = base_parser("table1", __doc__.split("\n\n")[0])
-    parser.add_argument("--scene", default="paper", help="scene engine (see sensorseg_jax.scenes.scene_names())")
+    parser.add_argument("--scene", default="paper", help=f"scene engine, one of {', '.join(scene_names())}")
     parser.add_argument("--trials", type=int, default=None, help="evaluation trials per row (default 5000; 200 with --smoke)")
     parser.add_argument("--fresh", action="store_true", help="recompute rows even if saved ones match")
     parser.add_argument("--easy-missions", type=int, default=0, metavar="TICKS",

@@ -13,33 +13,30 @@ _FACTORIES = {
 }
 
 
+# Engines with heavier dependencies, imported only when asked for by name.
+_LAZY = {
+    "mjx": "sensorseg_jax.scenes.mjx_scene",
+    "mujoco_c": "sensorseg_jax.scenes.mujoco_c",
+}
+
+
 def register_scene(name: str, factory) -> None:
-    """Add an engine (the MJX and C MuJoCo scenes register themselves here)."""
+    """Add an engine (the MJX and C MuJoCo modules register themselves here on import)."""
     _FACTORIES[name] = factory
 
 
 def scene_names() -> tuple[str, ...]:
-    _load_optional()
-    return tuple(sorted(_FACTORIES))
+    return tuple(sorted(set(_FACTORIES) | set(_LAZY)))
 
 
 def make_scene(name: str, **kwargs) -> Scene:
-    _load_optional()
+    if name not in _FACTORIES and name in _LAZY:
+        import importlib
+
+        importlib.import_module(_LAZY[name])
     if name not in _FACTORIES:
-        raise ParamError(f"unknown scene {name!r}; known scenes: {', '.join(sorted(_FACTORIES))}")
+        raise ParamError(f"unknown scene {name!r}; known scenes: {', '.join(scene_names())}")
     return _FACTORIES[name](**kwargs)
-
-
-def _load_optional() -> None:
-    """Import engines with heavier dependencies only when a scene is asked for."""
-    import importlib
-
-    for module in ("sensorseg_jax.scenes.mjx_scene", "sensorseg_jax.scenes.mujoco_c"):
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as err:
-            if err.name != module:
-                raise
 
 
 __all__ = ["Scene", "SceneState", "GridWorld", "PaperScene", "make_scene", "register_scene",
