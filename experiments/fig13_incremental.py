@@ -162,7 +162,11 @@ def plot_state_slice(path: Path, policy: m2.Method2Policy, scene, title: str) ->
     remap = np.searchsorted(ids, states)
     ax.imshow(remap, origin="lower", aspect="auto", cmap="tab20", interpolation="nearest",
               extent=(x1[0], x1[-1], x3[0], x3[-1]), alpha=0.55)
-    ax.contour(x1, x3, remap, levels=np.arange(len(ids)) + 0.5, colors="k", linewidths=0.6)
+    edge = np.zeros(states.shape, bool)  # cells whose neighbour is in another state
+    edge[:, 1:] |= states[:, 1:] != states[:, :-1]
+    edge[1:, :] |= states[1:, :] != states[:-1, :]
+    ax.imshow(np.ma.masked_where(~edge, edge.astype(float)), origin="lower", aspect="auto", cmap="gray_r",
+              vmin=0, vmax=1, interpolation="nearest", extent=(x1[0], x1[-1], x3[0], x3[-1]))
     for k in ids:
         sel = states == k
         if sel.sum() < 12:

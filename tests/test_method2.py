@@ -227,29 +227,39 @@ def _tiny():
     return cfg, scene, params
 
 
-def test_same_seed_same_run_and_chunks_match_one_scan():
+def test_same_seed_same_run():
     cfg, scene, params = _tiny()
     trainer = m2.make_trainer(cfg, scene, params)
-    train = jax.jit(trainer.train)
-    (L1, m1), (L2, m2_), (L3, _) = (train(jax.random.PRNGKey(7)), train(jax.random.PRNGKey(7)),
-                                    train(jax.random.PRNGKey(8)))
+    run = jax.jit(trainer.run)
+    trials = jnp.arange(cfg.num_trials)
+    (L1, m1), (L2, m2_), (L3, _) = (run(trainer.init(), jax.random.PRNGKey(7), trials),
+                                    run(trainer.init(), jax.random.PRNGKey(7), trials),
+                                    run(trainer.init(), jax.random.PRNGKey(8), trials))
     for a, b in zip(jax.tree.leaves((L1, m1)), jax.tree.leaves((L2, m2_))):
         np.testing.assert_array_equal(a, b)
     assert int(m1.num_data[-1]) > 0
     assert not np.array_equal(L1.data.s, L3.data.s)
+
+
+@pytest.mark.slow
+def test_chunks_match_one_scan_and_the_greedy_policy_runs_in_the_harness():
+    cfg, scene, params = _tiny()
+    cfg = cfg.replace(num_trials=4)
+    trainer = m2.make_trainer(cfg, scene, params)
+    L1, m1 = jax.jit(trainer.train)(jax.random.PRNGKey(7))
     run = jax.jit(trainer.run)
-    L = trainer.init()
-    L, a = run(L, jax.random.PRNGKey(7), jnp.arange(0, 2))
-    L, b = run(L, jax.random.PRNGKey(7), jnp.arange(2, 3))
+    L, a = run(trainer.init(), jax.random.PRNGKey(7), jnp.arange(0, 2))
+    L, b = run(L, jax.random.PRNGKey(7), jnp.arange(2, 4))
     np.testing.assert_array_equal(np.concatenate([a.ticks, b.ticks]), m1.ticks)
     np.testing.assert_array_equal(L.data.sdot, L1.data.sdot)
-    # The final greedy policy runs in the shared harness.
+    np.testing.assert_array_equal(L.Q, L1.Q)
     from sensorseg_jax.learning.evaluation import evaluate, make_starts
     pol = m2.Method2Policy.from_learner(L1, scene, cfg)
     out = evaluate(scene, params, make_starts(scene, params, 8, 0), pol)
-    assert out["trials"] == 8
+    assert out["trials"] == 8 and out["successes"] + sum(out["failures"].values()) == 8
 
 
+@pytest.mark.slow
 def test_vmapped_learners_match_single_runs():
     cfg, scene, params = _tiny()
     cfg = cfg.replace(num_trials=2)
