@@ -12,12 +12,28 @@ import dataclasses
 import time
 
 import jax
+import numpy as np
 
 from experiments.common import base_parser, finish
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.plotting.states import ellipsoid_slices_figure
-from sensorseg_jax.scenes import make_scene
+from sensorseg_jax.plotting.scene_views import save_state_png
+from sensorseg_jax.scenes import EVENT_NAMES, GOAL, make_scene
+
+
+def save_trial_picture(scene, params, starts, policy, result, path):
+    """Top view and camera view of the first evaluation trial that scored, with its path."""
+    final = ev.run_trials(scene, params, starts, policy)
+    scored = np.flatnonzero(np.asarray(final.event) == GOAL)
+    i = int(scored[0]) if scored.size else 0
+    start = jax.tree.map(lambda a: a[i], starts)
+    states, _ = ev.trace_trial(scene, params, start, policy, int(final.t[i]))
+    w = states.world
+    traj = {"robot": np.asarray(w.robot_xy), "ball": np.asarray(w.ball_xy)}
+    save_state_png(path, w.robot_xy[0], w.theta[0], w.ball_xy[0], params, trajectory=traj,
+                   title=f"evaluation trial {i}: method 1 policy, {int(final.t[i])} ticks, "
+                         f"{EVENT_NAMES[int(final.event[i])]}")
 
 
 def main(argv=None):
@@ -43,6 +59,8 @@ def main(argv=None):
     result = ev.evaluate(scene, params, starts, built.policy)
 
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.scene == "paper":
+        save_trial_picture(scene, params, starts, built.policy, result, args.out / "trial.png")
     ellipsoid_slices_figure(summary["states"], scene.feature_names, args.out / "fig6.png",
                             title=f"method 1 on `{args.scene}`: ellipsoids at x4 = x5 = 0")
     payload = {**summary, **result, "paper": {"num_states": 33, "search_ticks": 41_000_000, "success_rate": 0.833},

@@ -78,3 +78,18 @@ def summarize(final: SceneState) -> dict:
 
 def evaluate(scene: Scene, params, starts: SceneState, policy, seed: int = 0) -> dict:
     return summarize(run_trials(scene, params, starts, policy, seed))
+
+
+def trace_trial(scene: Scene, params, start: SceneState, policy, num_ticks: int, seed: int = 0):
+    """One trial tick by tick (for pictures): the states [num_ticks + 1] and primitives [num_ticks]."""
+    def body(carry, key):
+        s, pc = carry
+        prim, pc = policy.act(pc, s.obs, key)
+        s = scene.step(s, prim, params)
+        return (s, pc), (s, prim)
+
+    def run(start, policy, key):
+        _, (states, prims) = jax.lax.scan(body, (start, policy.init(start.obs)), jax.random.split(key, num_ticks))
+        return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), start, states), prims
+
+    return jax.jit(run)(start, policy, jax.random.PRNGKey(seed))
