@@ -24,20 +24,27 @@ from sensorseg_jax.sensing.obs import Obs
 NAME = "fig13_incremental"
 
 
-def add_common_args(parser, trials: int):
+def add_common_args(parser, trials: int, data_capacity: int = 6144, region_capacity: int = 64,
+                    eval_trials: int = 5000, explore_eval_trials: int = 1000):
     parser.add_argument("--scene", default="paper", help=f"scene engine, one of {scene_names()}")
     parser.add_argument("--trials", type=int, default=trials, help="learning trials")
-    parser.add_argument("--eval-trials", type=int, default=5000, help="trials of the final greedy policy")
+    parser.add_argument("--eval-trials", type=int, default=eval_trials, help="trials of the final greedy policy")
+    parser.add_argument("--data-capacity", type=int, default=data_capacity, help="data slots (static)")
+    parser.add_argument("--region-capacity", type=int, default=region_capacity, help="state slots (static)")
     parser.add_argument("--action-set", default="goal", choices=m2.ACTION_SETS,
                         help="how s_d is chosen for Eq. (3) (see sensorseg_jax.methods.method2)")
     parser.add_argument("--chunk", type=int, default=10, help="trials per jitted call (progress bar)")
+    parser.add_argument("--explore-eval-trials", type=int, default=explore_eval_trials,
+                        help="trials of the final policy with the learner's 10 %% random actions (0: skip)")
     return parser
 
 
 def build_config(args) -> m2.Method2Config:
-    cfg = m2.Method2Config(num_trials=args.trials, action_set=args.action_set)
+    cfg = m2.Method2Config(num_trials=args.trials, action_set=args.action_set,
+                           data_capacity=args.data_capacity, region_capacity=args.region_capacity)
     if args.smoke:
-        cfg = cfg.replace(data_capacity=512, region_capacity=16, max_splits=4)
+        cfg = cfg.replace(data_capacity=min(args.data_capacity, 512), region_capacity=min(args.region_capacity, 16),
+                          max_splits=4)
     return cfg.validate()
 
 
@@ -45,6 +52,7 @@ def smoke_overrides(args):
     if args.smoke:
         args.trials = min(args.trials, 30)
         args.eval_trials = min(args.eval_trials, 100)
+        args.explore_eval_trials = min(args.explore_eval_trials, 50)
     return args
 
 
@@ -194,8 +202,11 @@ def plot_state_slice(path: Path, policy: m2.Method2Policy, scene, title: str) ->
     return {"states_in_slice": int(len(ids)), "representatives_near_slice": int(near.sum())}
 
 
-def evaluate_policy(scene, params, learner, cfg, num_trials: int, seed: int) -> dict:
-    policy = m2.Method2Policy.from_learner(learner, scene, cfg)
+def evaluate_policy(scene, params, learner, cfg, num_trials: int, seed: int, explore: float = 0.0):
+    """The shared harness on `num_trials` starts from `seed`; None when num_trials is 0."""
+    if num_trials <= 0:
+        return None
+    policy = m2.Method2Policy.from_learner(learner, scene, cfg, explore)
     starts = make_starts(scene, params, num_trials, seed)
     t0 = time.perf_counter()
     out = evaluate(scene, params, starts, policy, seed)
@@ -217,6 +228,7 @@ def main(argv=None) -> dict:
     train_wall = time.perf_counter() - t0
     capacity = m2.check_capacity(cfg, metrics)
     ev = evaluate_policy(scene, params, learner, cfg, args.eval_trials, args.seed + 1)
+    ev_x = evaluate_policy(scene, params, learner, cfg, args.explore_eval_trials, args.seed + 1, cfg.explore)
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -229,6 +241,7 @@ def main(argv=None) -> dict:
                                   "label: state id, greedy primitive (* = by Eq. (3), goal approach)")
     payload.update({
         "success_rate": ev["success_rate"], "success_ci95": ev["success_ci95"], "eval": ev,
+        "success_rate_with_exploration": ev_x and ev_x["success_rate"], "eval_with_exploration": ev_x,
         "goal_views_seen": float(learner.goal_count), "fig14": slice_info, "capacity": capacity,
         "scene": args.scene, "seed": args.seed, "smoke": args.smoke, "config": cfg,
         "train_wall_seconds": train_wall, "figures": ["fig13.png", "fig14.png"],
@@ -237,7 +250,9 @@ def main(argv=None) -> dict:
     print(f"method 2, {args.trials} trials on {args.scene}: {payload['learning_successes']} goals while "
           f"learning, {payload['final_num_states']} states ({payload['final_num_observed_states']} with ball "
           f"and goal in view), {payload['num_data']} data, {payload['search_ticks']} ticks; greedy policy "
-          f"success {ev['success_rate']:.3f} over {ev['trials']} trials -> {path}")
+          f"success {ev['success_rate']:.3f} over {ev['trials']} trials"
+          + (f" ({ev_x['success_rate']:.3f} over {ev_x['trials']} with the learner's {cfg.explore:.0%} random "
+             "actions)" if ev_x else "") + f" -> {path}")
     return payload
 
 

@@ -3,7 +3,8 @@
 The scene params switch to `ball_diameter * 2` from trial `--change-trial` on; the
 learner is not told. Recovery: the first trial after the change at which the success
 rate over the last `--window` trials (all after the change) is back to the rate of the
-`--window` trials before the change; reported as trials after the change (null if never).
+`--window` trials before the change; reported as trials after the change (null if never;
+equal to the window when the rate did not drop at all, see `recovery.dropped`).
 """
 from __future__ import annotations
 
@@ -40,16 +41,19 @@ def recovery(success, change_trial: int, window: int) -> dict:
         "rate_before": pre,
         "rate_first_window_after": float(after[:window].mean()) if after.size >= window else None,
         "rate_last_window": float(s[-window:].mean()),
+        "dropped": bool(after.size >= window and after[:window].mean() < pre),
         "recovered_after_trials": back,
         "min_success_last20_after": int(l20.min()) if l20.size else None,
     }
 
 
 def main(argv=None) -> dict:
-    parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110)
+    # More data and state slots than Fig. 13: the doubled ball adds a second sensor region.
+    parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110, data_capacity=10240,
+                             region_capacity=96, eval_trials=2000, explore_eval_trials=0)
     parser.add_argument("--change-trial", type=int, default=500, help="first trial with the doubled ball")
     parser.add_argument("--window", type=int, default=50, help="trials per success-rate window")
-    parser.add_argument("--change-eval-trials", type=int, default=1000,
+    parser.add_argument("--change-eval-trials", type=int, default=500,
                         help="evaluation trials of the policy held at the change")
     args = smoke_overrides(parser.parse_args(argv))
     if args.smoke:
@@ -69,6 +73,7 @@ def main(argv=None) -> dict:
     train_wall = time.perf_counter() - t0
     capacity = m2.check_capacity(cfg, metrics)
     ev = evaluate_policy(scene, after, learner, cfg, args.eval_trials, args.seed + 1)
+    ev_x = evaluate_policy(scene, after, learner, cfg, args.explore_eval_trials, args.seed + 1, cfg.explore)
     held_old = evaluate_policy(scene, params, at_change, cfg, args.change_eval_trials, args.seed + 2)
     held_new = evaluate_policy(scene, after, at_change, cfg, args.change_eval_trials, args.seed + 2)
 
@@ -85,6 +90,7 @@ def main(argv=None) -> dict:
         "recovery": rec,
         "num_states_at_change": int(metrics.num_states[args.change_trial - 1]),
         "success_rate": ev["success_rate"], "success_ci95": ev["success_ci95"], "eval": ev,
+        "success_rate_with_exploration": ev_x and ev_x["success_rate"], "eval_with_exploration": ev_x,
         "policy_at_change": {"old_ball": held_old, "new_ball": held_new},
         "capacity": capacity, "scene": args.scene, "seed": args.seed, "smoke": args.smoke, "config": cfg,
         "train_wall_seconds": train_wall, "figures": ["fig15.png"],

@@ -434,7 +434,8 @@ class M2Carry:
 
 @pytree_dataclass
 class Method2Policy(Policy):
-    """Greedy policy of a trained learner: same states, actions and Eq. (3) as in training."""
+    """Greedy policy of a trained learner: same states, actions and Eq. (3) as in training
+    (`explore` > 0: random actions that often, as while learning)."""
 
     data: lm.DataSet
     models: lm.LocalModels
@@ -448,18 +449,21 @@ class Method2Policy(Policy):
     lost_value: jnp.ndarray
     max_action_ticks: jnp.ndarray
     replan: jnp.ndarray
+    explore: jnp.ndarray            # 0: the greedy policy; 0.1: the learner's own behaviour
     action_set: str = static("goal")
     num_neighbours: int = static(0)
 
     @classmethod
-    def from_learner(cls, learner: Learner, scene: Scene, config: Method2Config) -> "Method2Policy":
+    def from_learner(cls, learner: Learner, scene: Scene, config: Method2Config,
+                     explore: float = 0.0) -> "Method2Policy":
         return cls(data=learner.data, models=learner.models, targets=learner.targets,
                    target_ok=learner.target_ok, goal_view=learner.goal_view,
                    goal_count=learner.goal_count, Q=learner.Q,
                    scale=jnp.asarray(scene.feature_scale), objects=jnp.asarray(feature_objects(scene)),
                    lost_value=jnp.asarray(config.lost_value, jnp.float32),
                    max_action_ticks=jnp.asarray(config.max_action_ticks, jnp.int32),
-                   replan=jnp.asarray(config.replan), action_set=config.action_set,
+                   replan=jnp.asarray(config.replan), explore=jnp.asarray(explore, jnp.float32),
+                   action_set=config.action_set,
                    num_neighbours=config.num_neighbours)
 
     @property
@@ -479,7 +483,8 @@ class Method2Policy(Policy):
         changed = (r != carry.state) | (carry.ticks >= self.max_action_ticks)
         mask = action_mask(self.action_set, self.targets, self.target_ok, r, z, obs.observed,
                            self.goal_count > 0, self.num_primitives, self.num_neighbours)
-        a = jnp.where(changed, greedy(self.Q[r], mask), carry.action)
+        a = jnp.where(changed, jnp.where(self.explore > 0, epsilon_greedy(self.Q[r], mask, key, self.explore),
+                                         greedy(self.Q[r], mask)), carry.action)
         prim = jnp.where(changed | self.replan,
                          primitive_for(a, r, z, self.models, self.targets, self.goal_view), carry.primitive)
         return prim, M2Carry(state=r, action=a, ticks=jnp.where(changed, 1, carry.ticks + 1),
