@@ -1,4 +1,5 @@
-"""brax environments of this package: `sensorseg_soccer` (see `envs.brax_soccer`).
+"""brax environments of this package: `sensorseg_soccer` (see `envs.brax_soccer`) and
+`sensorseg_paper` (the fast paper scene, see `envs.paper_brax`).
 
 Cheap to import: brax is not loaded here. `install_brax_registration()` (called by
 `import sensorseg_jax`) registers the env with brax as soon as `brax.envs` exists, at
@@ -13,6 +14,7 @@ import importlib.util
 import sys
 
 ENV_NAME = "sensorseg_soccer"
+PAPER_ENV_NAME = "sensorseg_paper"
 
 
 def make_env(**kwargs):
@@ -22,8 +24,16 @@ def make_env(**kwargs):
     return SensorsegSoccer(**kwargs)
 
 
+def make_paper_env(**kwargs):
+    """brax's factory for `sensorseg_paper`: `PaperBraxEnv(**kwargs)`."""
+    from sensorseg_jax.envs.paper_brax import PaperBraxEnv
+
+    return PaperBraxEnv(**kwargs)
+
+
 def register(brax_envs) -> None:
     brax_envs.register_environment(ENV_NAME, make_env)
+    brax_envs.register_environment(PAPER_ENV_NAME, make_paper_env)
 
 
 class _AfterBraxEnvs(importlib.abc.MetaPathFinder):
@@ -61,4 +71,4 @@ def __getattr__(name):
     raise AttributeError(name)
 
 
-__all__ = ["ENV_NAME", "make_env", "register", "install_brax_registration", "SensorsegSoccer"]
+__all__ = ["ENV_NAME", "PAPER_ENV_NAME", "make_env", "make_paper_env", "register", "install_brax_registration", "SensorsegSoccer"]
