@@ -138,20 +138,27 @@ def train_and_evaluate(scene_name: str, cfg: PPOConfig, seed: int, log=print) ->
                                 "whichever did better on the last validation point")}
 
 
-def figure(payload: dict, table1: dict | None, path: Path) -> None:
+def figure(payload: dict, table1: dict | None, path: Path, others: dict | None = None) -> None:
+    """PPO's validation curves (mean action, sampled), its test point, the Q-learning curve and
+    the Table 1 points; `others` adds {label: results.json payload} of further PPO runs."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    curve = payload["learning"]["learning_curve"]
-    xs = [max(c["ticks"], 1) for c in curve]
-    ax.plot(xs, [c["val_success_rate"] for c in curve], "o-", color="C3", label="PPO (brax), val, mean action")
-    ax.plot(xs, [c["val_success_rate_stochastic"] for c in curve], "o--", color="C1", label="PPO (brax), val, sampled")
-    lo, hi = payload["success_ci95"]
-    ax.errorbar([payload["search_ticks"]], [payload["success_rate"]], yerr=[[payload["success_rate"] - lo],
-                [hi - payload["success_rate"]]], fmt="*", ms=14, color="C3", label="PPO, 5000 test starts")
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    shaped = payload["ppo_config"].get("progress_reward", 0.0) != 0.0
+    runs = {"PPO, shaped reward" if shaped else "PPO, goal reward": payload, **(others or {})}
+    for j, (label, run) in enumerate(runs.items()):
+        curve = [c for c in run["learning"]["learning_curve"] if c["ticks"] > 0]   # log axis: untrained point off
+        color = ("C3", "C2", "C9", "C8")[j % 4]
+        xs = [c["ticks"] for c in curve]
+        ax.plot(xs, [c["val_success_rate"] for c in curve], "o-", color=color, label=f"{label}, val, mean action")
+        ax.plot(xs, [c["val_success_rate_stochastic"] for c in curve], "o:", color=color, alpha=0.6,
+                label=f"{label}, val, sampled")
+        lo, hi = run["success_ci95"]
+        ax.errorbar([run["search_ticks"]], [run["success_rate"]], yerr=[[run["success_rate"] - lo],
+                    [hi - run["success_rate"]]], fmt="*", ms=14, color=color, label=f"{label}, 5000 test starts")
     if table1 is not None:
         rows = {r["method"]: r for r in table1["rows"]}
         q = rows.get("previous_work", {}).get("learning", {}).get("learning_curve", [])
@@ -182,9 +189,17 @@ def main(argv=None):
     parser.add_argument("--out-reward", type=float, default=None, help="reward when the ball or robot leaves")
     parser.add_argument("--progress-reward", type=float, default=None,
                         help="shaping: reward per metre the ball comes closer to the goal (paper scene)")
+    parser.add_argument("--replot", action="store_true", help="only redraw the figure from DIR/results.json")
+    parser.add_argument("--compare", action="append", default=[], metavar="LABEL=RESULTS_JSON",
+                        help="add another PPO run's curves to the figure (repeatable)")
     parser.add_argument("--table1", type=Path, default=TABLE1, help="Table 1 results to plot against")
     args = parser.parse_args(argv)
     started = time.perf_counter()
+    table1 = json.loads(args.table1.read_text()) if args.table1.exists() else None
+    others = {label: json.loads(Path(p).read_text()) for label, p in (c.split("=", 1) for c in args.compare)}
+    if args.replot:
+        figure(json.loads((args.out / "results.json").read_text()), table1, args.out / "ppo_vs_table1.png", others)
+        return
     cfg = PPOConfig.smoke() if args.smoke else PPOConfig()
     if args.timesteps is not None:
         cfg = dataclasses.replace(cfg, num_timesteps=args.timesteps)
@@ -192,12 +207,11 @@ def main(argv=None):
         if getattr(args, field) is not None:
             cfg = dataclasses.replace(cfg, **{field: getattr(args, field)})
     row = train_and_evaluate(args.scene, cfg, args.seed)
-    table1 = json.loads(args.table1.read_text()) if args.table1.exists() else None
     payload = {**row, "ppo_config": cfg, "seed": args.seed, "smoke": args.smoke,
                "table1_rows": None if table1 is None else [
                    {k: r[k] for k in ("method", "search_ticks", "success_rate", "success_ci95")} for r in table1["rows"]]}
     args.out.mkdir(parents=True, exist_ok=True)
-    figure(json.loads(json.dumps(to_jsonable(payload))), table1, args.out / "ppo_vs_table1.png")
+    figure(json.loads(json.dumps(to_jsonable(payload))), table1, args.out / "ppo_vs_table1.png", others)
     path = finish(args.out, payload, started)
     lo, hi = row["success_ci95"]
     print(f"ppo: success {100 * row['success_rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] after "
