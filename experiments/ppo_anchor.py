@@ -131,7 +131,8 @@ def train_and_evaluate(scene_name: str, cfg: PPOConfig, seed: int, log=print) ->
     deterministic = curve[-1]["val_success_rate"] >= curve[-1]["val_success_rate_stochastic"]
     result = ev.evaluate(scene, params, starts, policy_of(make_policy, p[:2], deterministic))
     return {"method": "ppo", "scene": scene_name, "search_ticks": curve[-1]["ticks"], **result,
-            "wall_seconds": wall, "val_eval_seconds": eval_seconds[0], "deterministic": deterministic,
+            "wall_seconds": wall, "val_eval_seconds": eval_seconds[0], "train_seconds": wall - eval_seconds[0],
+            "deterministic": deterministic,
             "learning": {"learning_curve": curve, "training_metrics": metrics_log},
             "action_encoding": (f"f32[{scene.num_primitives}] continuous (tanh-normal), primitive = argmax, held "
                                 f"{cfg.action_repeat} ticks; evaluated with the mean action or sampled, "
