@@ -1,0 +1,297 @@
+"""Sweeps: grids, the fault-tolerant store (a real SIGKILL mid-sweep, then a resume),
+failed configs, vmapped batches sharded over two host devices, and a real local Ray runtime."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from sensorseg_jax.params import ParamError
+from sensorseg_jax.pytree import pytree_dataclass, static
+from sensorseg_jax.sweeps import (FAILED, OK, Experiment, ResultStore, apply_overrides, load_table, parse_grid,
+                                  plan, run_sweep)
+from sensorseg_jax.sweeps.batching import stack, structure
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# --- a small jittable experiment: configs are pytrees, run_batch is one vmap ---------------
+
+@pytree_dataclass
+class ToyConfig:
+    scale: float = 1.0
+    offset: float = 0.0
+    n: int = static(8)
+
+    def validate(self):
+        if self.scale == 0:
+            raise ParamError(f"scale={self.scale} must be non-zero")
+        return self
+
+
+class Toy(Experiment):
+    """metric = offset + scale * mean of n normals drawn from the seed; a negative scale raises
+    at run time (inside a batch), a zero scale fails validation (before any batch)."""
+
+    name = "toy"
+    summary_metrics = {"value": "value"}
+
+    def __init__(self):
+        self.calls = []
+
+    def base_config(self):
+        return ToyConfig()
+
+    def batch_key(self, config):
+        return structure(config)
+
+    def run_batch(self, configs, seeds):
+        self.calls.append(len(configs))
+        if any(c.scale < 0 for c in configs):
+            raise ValueError("negative scale")
+        cfg = stack(configs)
+        keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+        n = configs[0].n
+        vals = jax.vmap(lambda c, k: c.offset + c.scale * jnp.mean(jax.random.normal(k, (n,))))(cfg, keys)
+        return [{"value": float(v), "n": n} for v in vals]
+
+
+def toy_grid(scales, seeds=(0, 1), **extra):
+    return parse_grid({"seeds": list(seeds), "sweep": [{"scale": list(scales), **extra}]})
+
+
+def strip(record):
+    return {k: v for k, v in record.items() if k != "meta"}
+
+
+def by_key(out):
+    return {r["key"]: strip(r) for r in ResultStore(out).records()}
+
+
+# --- grids and overrides ----------------------------------------------------------------------
+
+def test_grid_expands_blocks_axes_and_seeds():
+    g = parse_grid({"seeds": 3, "base": {"trials": 100},
+                    "sweep": [{"method": "a", "x": [1, 2]}, {"method": "b", "y": {"z": [0.1, 0.2, 0.3]}}]})
+    assert g.seeds == [0, 1, 2] and len(g.points) == (2 + 3) * 3
+    first = g.points[0]
+    assert first.overrides == {"trials": 100, "method": "a", "x": 1} and first.swept == ("x",)
+    assert {p.overrides["y.z"] for p in g.points if p.block == 1} == {0.1, 0.2, 0.3}  # nested -> dotted
+    assert parse_grid({"seeds": [0, 1, 2, 3], "base": {"a": 1}, "smoke": {"b": 2}}, smoke=True).points[0].overrides \
+        == {"b": 2}
+    assert len(parse_grid({"seeds": [0, 1, 2, 3]}, smoke=True).points) == 2
+    with pytest.raises(ParamError, match="unknown top-level"):
+        parse_grid({"seed": [0]})
+    with pytest.raises(ParamError, match="duplicates"):
+        parse_grid({"seeds": [1, 1]})
+
+
+def test_example_grid_file_parses_and_resolves():
+    from experiments.sweep import Table1Sweep
+    from sensorseg_jax.sweeps import load_grid
+
+    grid = load_grid(ROOT / "experiments" / "grids" / "table1_example.toml")
+    assert len(grid.seeds) >= 5
+    exp = Table1Sweep()
+    methods = {exp.resolve(p.overrides).method for p in grid.points}
+    assert methods == {"proposed", "method2"}
+    swept = {s for p in grid.points for s in p.swept}
+    assert swept == {"proposed.coverage_threshold", "method2.eps"}
+
+
+def test_apply_overrides_checks_names_and_types():
+    from sensorseg_jax.methods.method1 import Method1Config
+
+    cfg = apply_overrides(Method1Config(), {"coverage_threshold": 1, "max_stages": 3})
+    assert cfg.coverage_threshold == 1.0 and isinstance(cfg.coverage_threshold, float) and cfg.max_stages == 3
+    with pytest.raises(ParamError, match="no field 'coverage'"):
+        apply_overrides(Method1Config(), {"coverage": 0.5})
+    with pytest.raises(ParamError, match="expected int"):
+        apply_overrides(Method1Config(), {"max_stages": 2.5})
+
+
+# --- runner and store ----------------------------------------------------------------------------
+
+def test_failed_configs_are_recorded_and_the_sweep_goes_on(tmp_path):
+    exp = Toy()
+    grid = toy_grid([1.0, -1.0, 0.0, 2.0])  # -1 raises inside its batch, 0 fails validation
+    counts = run_sweep(exp, grid.points, tmp_path, progress=False)
+    assert counts["ok"] == 4 and counts["failed"] == 4 and counts["skipped"] == 0
+    df = load_table(tmp_path)
+    assert len(df) == 8 and df["key"].is_unique
+    failed = df[df.status == FAILED]
+    assert set(failed.scale) == {-1.0, 0.0}
+    assert failed[failed.scale == -1.0].error.str.contains("negative scale").all()
+    assert failed[failed.scale == 0.0].error.str.contains("ParamError: scale=0").all()
+    ok = df[df.status == OK]
+    assert set(ok.scale) == {1.0, 2.0} and ok.value.notna().all()
+    # batch-mates of the bad config were rerun one at a time, and still recorded
+    recs = [r for r in ResultStore(tmp_path).records() if r["status"] == OK]
+    assert all(r["batch"]["isolated"] for r in recs)
+    assert exp.calls[0] == 6 and exp.calls[1:] == [1] * 6
+    # scale 2 is twice scale 1 for the same seed: the vmapped batch kept members apart
+    v = {(r.scale, r.seed): r.value for r in ok.itertuples()}
+    assert v[(2.0, 0)] == pytest.approx(2 * v[(1.0, 0)]) and v[(1.0, 0)] != v[(1.0, 1)]
+
+
+def test_resume_skips_finished_and_retry_failed_reruns(tmp_path):
+    grid = toy_grid([1.0, 3.0, -1.0], seeds=(0, 1, 2))
+    first = run_sweep(Toy(), grid.points, tmp_path, progress=False, batch_size=2)
+    before = by_key(tmp_path)
+    exp = Toy()
+    again = run_sweep(exp, grid.points, tmp_path, progress=False, batch_size=2)
+    assert again["skipped"] == 9 and again["ok"] == again["failed"] == 0 and exp.calls == []
+    assert by_key(tmp_path) == before
+    retry = run_sweep(Toy(), grid.points, tmp_path, progress=False, batch_size=2, retry_failed=True)
+    assert retry["skipped"] == 6 and retry["failed"] == 3 == first["failed"]
+    # the batches are the grid's, whatever has finished
+    b1, _ = plan(Toy(), grid.points, 2)
+    assert [len(b.tasks) for b in b1] == [2, 2, 2, 2, 1]
+
+
+def test_a_run_batch_may_fail_single_members(tmp_path):
+    class PartlyBad(Toy):
+        def run_batch(self, configs, seeds):
+            out = super().run_batch(configs, seeds)
+            return [RuntimeError("capacity full") if c.scale > 2 else m for c, m in zip(configs, out)]
+
+    exp = PartlyBad()
+    run_sweep(exp, toy_grid([1.0, 3.0]).points, tmp_path, progress=False)
+    df = load_table(tmp_path)
+    assert exp.calls == [4]  # no rerun: the batch itself did not raise
+    assert set(df[df.status == FAILED].scale) == {3.0} and df[df.status == FAILED].error.str.contains("capacity").all()
+
+
+# --- a real SIGKILL in the middle of a real Table 1 sweep, then a resume -------------------------
+
+KILL_GRID = """
+name = "kill_test"
+experiment = "table1"
+seeds = [0, 1]
+batch_size = 2
+[smoke]
+scene = "gridworld"
+trials = 64
+"proposed.rollouts_per_stage" = 4096
+"proposed.coverage_samples" = 512
+"proposed.lost_rollouts" = 256
+[[sweep]]
+method = "proposed"
+"proposed.coverage_threshold" = [0.3, 0.6, 0.9]
+[[sweep]]
+method = "proposed"
+"proposed.coverage_threshold" = 1.5
+"""
+
+
+def _sweep_cmd(grid, out, cache):
+    return [sys.executable, "-m", "experiments.sweep", "--grid", str(grid), "--smoke", "--out", str(out),
+            "--no-progress", "--jax-cache", str(cache)]
+
+
+def _ok_records(out):
+    return [p for p in (out / "records").glob("[!.]*.json") if json.loads(p.read_text())["status"] == OK] \
+        if (out / "records").exists() else []
+
+
+@pytest.mark.slow
+def test_killed_sweep_resumes_to_the_uninterrupted_records(tmp_path):
+    grid = tmp_path / "kill.toml"
+    grid.write_text(KILL_GRID)
+    cache = tmp_path / "xla_cache"
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    subprocess.run(_sweep_cmd(grid, ref, cache), cwd=ROOT, env=env, check=True, capture_output=True, timeout=300)
+    expected = by_key(ref)
+    assert len(expected) == 8  # 3 thresholds x 2 seeds, and the invalid threshold x 2 seeds
+    assert sum(r["status"] == FAILED for r in expected.values()) == 2
+
+    proc = subprocess.Popen(_sweep_cmd(grid, cut, cache), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 240
+    while not _ok_records(cut) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    done = len(_ok_records(cut))
+    assert 0 < done < 6, f"the kill did not land part-way ({done} of 6 records)"
+    assert not (cut / "results.json").exists()
+
+    resumed = subprocess.run(_sweep_cmd(grid, cut, cache), cwd=ROOT, env=env, check=True, capture_output=True,
+                             text=True, timeout=300)
+    assert f"{6 - done} run, 0 failed, {done + 2} already recorded" in resumed.stdout, resumed.stdout[-500:]
+    files = sorted(p.name for p in (cut / "records").glob("[!.]*.json"))
+    assert len(files) == len(set(files)) == 8
+    got = by_key(cut)
+    assert set(got) == set(expected)
+    for key in expected:
+        assert got[key] == expected[key], key
+    assert json.loads((cut / "results.json").read_text())["records"] == 8
+
+
+# --- jax.sharding over two host devices (own process: the device count is fixed at start) --------
+
+SHARD_SCRIPT = textwrap.dedent("""
+    import json, jax, jax.numpy as jnp, numpy as np
+    from sensorseg_jax.scenes import make_scene
+    from sensorseg_jax.rollouts import random_rollouts
+    from sensorseg_jax.sweeps.batching import batched, shard_batch, stack
+
+    scene = make_scene("gridworld")
+    base = scene.default_params()
+    params = stack([base.replace(goal_radius=r) for r in (3.0, 6.0, 12.0)])   # 3 members: padded to 4
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in (0, 1, 2)])
+
+    def run(p, k):
+        res, _, keep = random_rollouts(scene, p, k, 512, 60)
+        return jnp.sum(res.success & keep), jnp.sum(res.ticks)
+
+    both = batched(run)(params, keys)
+    one = batched(run, devices=jax.devices()[:1])(params, keys)
+    placed = shard_batch((params, keys))
+    out = batched(run).jitted(*placed)
+    print(json.dumps({"devices": jax.device_count(),
+                      "input_devices": len(placed[1].sharding.device_set),
+                      "output_devices": len(out[0].sharding.device_set), "padded": int(placed[1].shape[0]),
+                      "both": [np.asarray(x).tolist() for x in both], "one": [np.asarray(x).tolist() for x in one]}))
+""")
+
+
+def test_batches_shard_over_two_host_devices():
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    res = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["devices"] == 2 and out["input_devices"] == 2 and out["output_devices"] == 2
+    assert out["padded"] == 4
+    assert out["both"] == out["one"]
+    goals = out["both"][0]
+    assert goals[0] < goals[1] < goals[2]  # a larger goal is reached more often: members differ
+
+
+# --- a real local Ray runtime -------------------------------------------------------------------
+
+def test_ray_backend_matches_local(tmp_path):
+    ray = pytest.importorskip("ray", reason="ray not installed (pip install -e '.[cluster]')")
+    grid = toy_grid([1.0, -2.0, 0.5], seeds=(0, 1, 2))
+    run_sweep(Toy(), grid.points, tmp_path / "local", progress=False, batch_size=2)
+    # Workers import this module (Toy, ToyConfig) by name, as they would any experiment's.
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}})
+    try:
+        counts = run_sweep(Toy(), grid.points, tmp_path / "ray", backend="ray", progress=False, batch_size=2)
+        pids = {r["meta"]["pid"] for r in ResultStore(tmp_path / "ray").records()}
+    finally:
+        ray.shutdown()
+    assert counts["ok"] == 6 and counts["failed"] == 3 and counts["lost"] == 0
+    assert by_key(tmp_path / "ray") == by_key(tmp_path / "local")
+    assert pids == {os.getpid()}  # records are written by the driver, one per key
