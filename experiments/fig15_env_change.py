@@ -1,10 +1,9 @@
 """Fig. 15: method 2 when the ball diameter suddenly doubles at trial 500.
 
 The scene params switch to `ball_diameter * 2` from trial `--change-trial` on; the
-learner is not told. Recovery: the first trial after the change at which the success
-rate over the last `--window` trials (all after the change) is back to the rate of the
-`--window` trials before the change; reported as trials after the change (null if never;
-equal to the window when the rate did not drop at all, see `recovery.dropped`).
+learner is not told. Recovery (see `recovery`): trailing-window success rates after the
+change against the rate of the window before it; the trials from the change until the
+rate is back, counted from the lowest point after the change.
 """
 from __future__ import annotations
 
@@ -25,26 +24,34 @@ NAME = "fig15_env_change"
 
 
 def recovery(success, change_trial: int, window: int) -> dict:
-    """Trials after the change until the windowed success rate is back to its pre-change level."""
+    """How the success rate moved after the change, in trailing windows of `window` trials.
+
+    pre: the rate of the `window` trials before the change. After the change, r(k) is the
+    rate of trials (k - window, k] after it; `dropped` when min r < pre - 2 standard errors
+    (binomial, of the pre rate); recovery is the first k at or after the minimum with
+    r(k) >= pre (strict), or >= pre - 2 standard errors (within noise); None if never.
+    """
     s = np.asarray(success, float)
-    before = s[max(change_trial - window, 0):change_trial]
-    pre = float(before.mean()) if before.size else 0.0
+    pre = float(s[max(change_trial - window, 0):change_trial].mean())
     after = s[change_trial:]
-    back = None
-    for k in range(window, after.size + 1):
-        if after[k - window:k].mean() >= pre:
-            back = k
-            break
-    l20 = last20(s)[change_trial + 19:] if s.size >= change_trial + 20 else np.array([])
-    return {
-        "window": window,
-        "rate_before": pre,
-        "rate_first_window_after": float(after[:window].mean()) if after.size >= window else None,
-        "rate_last_window": float(s[-window:].mean()),
-        "dropped": bool(after.size >= window and after[:window].mean() < pre),
-        "recovered_after_trials": back,
-        "min_success_last20_after": int(l20.min()) if l20.size else None,
-    }
+    se = float(np.sqrt(max(pre * (1 - pre), 1e-12) / window))
+    c = np.concatenate([[0.0], np.cumsum(after)])
+    ks = np.arange(window, after.size + 1)
+    rates = (c[ks] - c[ks - window]) / window
+    out = {"window": window, "rate_before": pre, "rate_first_window_after": None, "rate_min_after": None,
+           "trials_to_min": None, "dropped": False, "recovered_after_trials": None,
+           "recovered_within_noise_after_trials": None, "rate_last_window": float(s[-window:].mean()),
+           "block_rates_after": [float(after[i:i + window].mean()) for i in range(0, after.size - window + 1, window)]}
+    if rates.size == 0:
+        return out
+    i_min = int(np.argmin(rates))
+    strict = np.nonzero(rates[i_min:] >= pre)[0]
+    loose = np.nonzero(rates[i_min:] >= pre - 2 * se)[0]
+    out.update(rate_first_window_after=float(rates[0]), rate_min_after=float(rates[i_min]),
+               trials_to_min=int(ks[i_min]), dropped=bool(rates[i_min] < pre - 2 * se),
+               recovered_after_trials=int(ks[i_min + strict[0]]) if strict.size else None,
+               recovered_within_noise_after_trials=int(ks[i_min + loose[0]]) if loose.size else None)
+    return out
 
 
 def main(argv=None) -> dict:
@@ -52,7 +59,7 @@ def main(argv=None) -> dict:
     parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110, data_capacity=10240,
                              region_capacity=96, eval_trials=2000, explore_eval_trials=0)
     parser.add_argument("--change-trial", type=int, default=500, help="first trial with the doubled ball")
-    parser.add_argument("--window", type=int, default=50, help="trials per success-rate window")
+    parser.add_argument("--window", type=int, default=100, help="trials per success-rate window")
     parser.add_argument("--change-eval-trials", type=int, default=500,
                         help="evaluation trials of the policy held at the change")
     args = smoke_overrides(parser.parse_args(argv))
@@ -96,13 +103,17 @@ def main(argv=None) -> dict:
         "train_wall_seconds": train_wall, "figures": ["fig15.png"],
     })
     path = finish(out, payload, started)
-    back = rec["recovered_after_trials"]
-    print(f"method 2, ball diameter x2 at trial {args.change_trial}: success rate {rec['rate_before']:.2f} in the "
-          f"{args.window} trials before, {rec['rate_first_window_after']} in the {args.window} after; "
-          f"back to the pre-change rate {'after ' + str(back) + ' trials' if back else 'never'}; states "
-          f"{payload['num_states_at_change']} -> {payload['final_num_states']}. Policy held at the change: "
-          f"{held_old['success_rate']:.3f} (old ball) / {held_new['success_rate']:.3f} (new ball); final "
-          f"greedy policy {ev['success_rate']:.3f} over {ev['trials']} trials (new ball) -> {path}")
+    def when(k):
+        return f"after {k} trials" if k is not None else "not within the run"
+
+    print(f"method 2, ball diameter x2 at trial {args.change_trial}: success rate {rec['rate_before']:.2f} over "
+          f"the {args.window} trials before; after it, {args.window}-trial rates {rec['block_rates_after']}, "
+          f"lowest {rec['rate_min_after']} ({'a drop' if rec['dropped'] else 'within noise'}); back to the "
+          f"pre-change rate {when(rec['recovered_after_trials'])}, within noise "
+          f"{when(rec['recovered_within_noise_after_trials'])}; states {payload['num_states_at_change']} -> "
+          f"{payload['final_num_states']}. Policy held at the change: {held_old['success_rate']:.3f} (old ball) / "
+          f"{held_new['success_rate']:.3f} (new ball); final greedy policy {ev['success_rate']:.3f} over "
+          f"{ev['trials']} trials (new ball) -> {path}")
     return payload
 
 

@@ -28,9 +28,10 @@ Per tick of a trial:
        where the models cannot apply (an object out of view) or no other state exists.
      - "primitives": no Eq. (3) at all (ablation).
      "goal" departs from the paper in also offering repeated primitives where the models
-     apply: with "targets" the learner hardly learned (one seed, 600 trials, 500
-     evaluation starts: "goal" 25 %, "primitives" 16 %, "targets" 0.2 % success); the
-     greedy gradient rule stalls between states it cannot reach in a straight line.
+     apply, because "targets" hardly learned: greedy success after 600 trials (500
+     evaluation starts, single runs, seeds and gamma varied) was 0.2-1 % in 4 runs of
+     "targets", 11-16 % in 2 of "primitives", 1-31 % in 9 of "goal". The greedy gradient
+     rule stalls between states it cannot reach in a straight line.
   5. the tick's datum (primitive, z, z' - z) goes through the merge rule; a tick where an
      object appears or disappears is a jump, not a gradient, and is not recorded.
 At the end of a trial: a goal gives reward 1 (terminal); a time-out -0.1 with
