@@ -14,8 +14,15 @@ same random primitive per env and tick (drawn before timing):
   (`mjcf.build_model`), the same start states and wheel controls, `threads` MjData
   (one per thread: the threads XLA's CPU client uses here, so both get the same cores).
 
+- `mujoco_c_in_jax`: the `mujoco_c` scene (the same MJCF on C MuJoCo behind the scene
+  interface, `jax.pure_callback` into `mujoco.rollout` once per tick for the batch, the
+  same `threads`) in the same jitted scans as MJX: `physics` (the vmapped physics tick)
+  and `env` (`scene.step_batch`), from the same starts and primitives.
+
 `ratio_vs_mujoco_c` = MJX physics steps/s over C MuJoCo physics steps/s, per B (below 1:
-C is faster on this CPU). Compile time is measured apart and excluded; rates are of the
+C is faster on this CPU). `mujoco_c_in_jax_vs_bare` = the in-JAX C physics steps/s over
+bare `mujoco.rollout`'s (the cost of the JAX boundary, one crossing per tick instead of
+one rollout call for all ticks). Compile time is measured apart and excluded; rates are of the
 best of `repeats` timed calls (medians and CPU-time rates alongside: the machine may be
 shared). Terminal envs stay in the batch, as in every batched rollout.
 """
@@ -110,6 +117,7 @@ def main(argv=None):
     params = scene.default_params().validate()
     substeps = params.physics.substeps
     c_model = build_model(params)
+    c_scene = make_scene("mujoco_c", threads=threads)
     key = jax.random.PRNGKey(args.seed)
     per_b = {}
     for num_envs in batches:
@@ -136,15 +144,33 @@ def main(argv=None):
         control = np.repeat(np.stack([left, right], -1).transpose(1, 0, 2), substeps, axis=1)
         c = bench_c(c_model, init, np.ascontiguousarray(control), threads, repeats)
 
+        c_starts = jax.jit(lambda k: c_scene.reset_batch(k, params, num_envs))(k_reset)
+
+        def c_physics(data, commands):
+            tick = jax.vmap(lambda d, c: c_scene.physics_tick(d, c, params))
+            return jax.lax.scan(lambda d, c: (tick(d, c), None), data, commands)[0]
+
+        def c_env(states, prims):
+            return jax.lax.scan(lambda s, a: (c_scene.step_batch(s, a, params), None), states, prims)[0]
+
+        c_jax_physics, _ = bench_jitted(c_physics, (c_starts.world.data, commands), steps, repeats)
+        c_jax_env, _ = bench_jitted(c_env, (c_starts, prims), num_envs * ticks, repeats)
+        c_jax_env["physics_steps_per_s"] = c_jax_env["per_s"] * substeps
+        c_in_jax = dict(physics=c_jax_physics, env=c_jax_env,
+                        vs_bare=c_jax_physics["per_s"] / c["per_s"])
+
         per_b[str(num_envs)] = dict(
             num_envs=num_envs, ticks_per_call=ticks, physics_steps_per_call=steps,
             mjx_physics=mjx_physics, mjx_env=mjx_env, mujoco_c=c,
-            ratio_vs_mujoco_c=mjx_physics["per_s"] / c["per_s"],
+            ratio_vs_mujoco_c=mjx_physics["per_s"] / c["per_s"], mujoco_c_in_jax=c_in_jax,
             running_fraction_end=float(jnp.mean(final.event == RUNNING)))
         print(f"B={num_envs:5d}  MJX {mjx_physics['per_s'] / 1e3:7.1f} k steps/s "
               f"(compile {mjx_physics['compile_s']:.0f} s), env {mjx_env['per_s'] / 1e3:6.2f} k ticks/s"
               f"  | C rollout ({threads} threads) {c['per_s'] / 1e3:7.1f} k steps/s"
               f"  | MJX / C {per_b[str(num_envs)]['ratio_vs_mujoco_c']:.3f}", flush=True)
+        print(f"         mujoco_c in JAX {c_jax_physics['per_s'] / 1e3:7.1f} k steps/s "
+              f"(x{c_in_jax['vs_bare']:.2f} of bare rollout), env {c_jax_env['per_s'] / 1e3:6.2f} k ticks/s",
+              flush=True)
 
     physics = params.physics
     payload = dict(
@@ -160,6 +186,10 @@ def main(argv=None):
         mjx_env_ticks_per_s={b: e["mjx_env"]["per_s"] for b, e in per_b.items()},
         mujoco_c_physics_steps_per_s={b: e["mujoco_c"]["per_s"] for b, e in per_b.items()},
         ratio_vs_mujoco_c={b: e["ratio_vs_mujoco_c"] for b, e in per_b.items()},
+        mujoco_c_in_jax_physics_steps_per_s={b: e["mujoco_c_in_jax"]["physics"]["per_s"]
+                                             for b, e in per_b.items()},
+        mujoco_c_in_jax_env_ticks_per_s={b: e["mujoco_c_in_jax"]["env"]["per_s"] for b, e in per_b.items()},
+        mujoco_c_in_jax_vs_bare={b: e["mujoco_c_in_jax"]["vs_bare"] for b, e in per_b.items()},
         total_wall_seconds=time.perf_counter() - started)
     payload.update(run_metadata())
     path = write_json_atomic(args.out / "results.json", payload)
