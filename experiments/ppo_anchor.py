@@ -59,8 +59,9 @@ class PPOConfig:
 
     @staticmethod
     def smoke() -> "PPOConfig":
-        return PPOConfig(num_timesteps=2 * 16 * 5 * 2 * 2, num_envs=16, action_repeat=2, unroll_length=5, batch_size=16,
-                         num_minibatches=2, num_updates_per_batch=1, num_evals=3,
+        # One epoch of one training step: brax compiles its epoch once, the harness runs twice.
+        return PPOConfig(num_timesteps=16 * 5 * 2 * 2, num_envs=16, action_repeat=2, unroll_length=5, batch_size=16,
+                         num_minibatches=2, num_updates_per_batch=1, num_evals=2,
                          policy_hidden_layer_sizes=(8,), value_hidden_layer_sizes=(8,),
                          trials=64, val_trials=32)
 

@@ -36,7 +36,7 @@ def test_jitted_reset_and_step_on_a_batch_match_the_scene():
     primitives = jnp.arange(batch) % 8
     actions = jax.nn.one_hot(primitives, 8) + 0.1 * jax.random.normal(jax.random.PRNGKey(1), (batch, 8))
     after = jax.jit(wrapped.step)(state, actions)
-    expect = env.scene.step_batch(state.pipeline_state, jnp.argmax(actions, -1), env.params)
+    expect = jax.jit(env.scene.step_batch)(state.pipeline_state, jnp.argmax(actions, -1), env.params)
     assert np.allclose(np.asarray(after.pipeline_state.world.robot_xy), np.asarray(expect.world.robot_xy))
     assert np.allclose(np.asarray(after.obs), np.asarray(jax.vmap(env.observe)(expect.obs)), atol=1e-6)
     assert not np.allclose(np.asarray(after.pipeline_state.world.robot_xy),
