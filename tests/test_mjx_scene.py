@@ -74,6 +74,39 @@ def test_mjcf_has_the_paper_geometry_and_camera():
     assert m.nu == 2   # two driven wheels
 
 
+def test_small_cpu_linalg_matches_numpy_and_leaves_no_lapack_calls():
+    """MJX's Cholesky solves run as plain XLA ops (jaxlib 0.10's LAPACK path can deadlock)."""
+    import itertools
+    import re
+
+    from jax import lax
+
+    import sensorseg_jax.scenes.mjx_scene  # noqa: F401  (installs the lowering)
+    from sensorseg_jax.scenes import cpu_linalg
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(5, 12, 12)).astype(np.float32)
+    spd = a @ np.swapaxes(a, -1, -2) + 12 * np.eye(12, dtype=np.float32)
+    low = jax.jit(lambda x: jnp.linalg.cholesky(x))
+    assert np.allclose(low(spd), np.linalg.cholesky(spd.astype(np.float64)), atol=1e-5)
+    if cpu_linalg._installed:
+        text = low.lower(spd).compile().as_text()
+        assert not re.findall(r'custom_call_target="[^"]*potrf', text)
+    tri = np.tril(a) + 6 * np.eye(12, dtype=np.float32)
+    for left, lower, trans, unit in itertools.product([True, False], repeat=4):
+        m = tri if lower else np.swapaxes(tri, -1, -2)
+        b = rng.normal(size=(5, 12, 3) if left else (5, 3, 12)).astype(np.float32)
+        x = lax.linalg.triangular_solve(m, b, left_side=left, lower=lower, transpose_a=trans,
+                                        unit_diagonal=unit)
+        eye = np.eye(12, dtype=np.float32)
+        eff = np.tril(m) if lower else np.triu(m)   # only the named triangle is read
+        if unit:
+            eff = eff * (1 - eye) + eye
+        op = np.swapaxes(eff, -1, -2) if trans else eff
+        recon = op @ np.asarray(x) if left else np.asarray(x) @ op
+        assert np.allclose(recon, b, atol=1e-3), (left, lower, trans, unit)
+
+
 def test_wheel_targets_keep_the_paper_kinematics():
     p = MjxSceneParams()
     cmd = np.array(wheel_commands("pws8")) * p.max_speed

@@ -31,7 +31,7 @@ import numpy as np
 from mujoco import mjx
 
 from sensorseg_jax.pytree import is_concrete, pytree_dataclass
-from sensorseg_jax.scenes import register_scene
+from sensorseg_jax.scenes import cpu_linalg, register_scene
 from sensorseg_jax.scenes.base import RUNNING, Scene, SceneState, freeze_if_done, timeout_event
 from sensorseg_jax.scenes.mjcf import (ModelIndex, MjxParams, MjxSceneParams, build_model,
                                        check_baked, tunable_values, wheel_targets)
@@ -221,6 +221,8 @@ class MjxScene(Scene):
         return freeze_if_done(state, new)
 
 
+# MJX's batched Cholesky solves can deadlock jaxlib 0.10's CPU LAPACK kernels: see cpu_linalg.
+cpu_linalg.install()
 register_scene("mjx", MjxScene)
 
 __all__ = ["MjxScene", "MjxWorld", "Poses", "MjxParams", "MjxSceneParams"]
