@@ -264,12 +264,16 @@ def summary_rows(records, metrics) -> list[dict]:
 
 
 def markdown(table, metrics) -> str:
-    lines = []
-    for block in sorted({t["block"] for t in table}):
+    blocks = sorted({t["block"] for t in table})
+    firsts = {b: next(t for t in table if t["block"] == b)["fixed"] for b in blocks}
+    common = {k: v for k, v in firsts[blocks[0]].items()
+              if all(f.get(k) == v for f in firsts.values())} if blocks else {}
+    lines = ["every point: " + (", ".join(f"`{k}={v}`" for k, v in common.items()) or "the experiment's config"), ""]
+    for block in blocks:
         rows = [t for t in table if t["block"] == block]
         swept = [k for k in rows[0] if k not in ("block", "fixed", "seeds", "failed", "errors")
                  and not k.endswith(("_mean", "_sd"))]
-        fixed = {k: v for k, v in rows[0]["fixed"].items()}
+        fixed = {k: v for k, v in rows[0]["fixed"].items() if k not in common}
         lines += [f"**block {block}**: " + ", ".join(f"`{k}={v}`" for k, v in fixed.items()), "",
                   "| " + " | ".join(swept + [f"{m} (mean ± sd)" for m in metrics] + ["seeds ok", "failed"]) + " |",
                   "|" + "---|" * (len(swept) + len(metrics) + 2)]
@@ -339,7 +343,11 @@ def main(argv=None) -> dict:
         pass
     payload = {"experiment": args.experiment, "grid": str(args.grid), "grid_spec": json.loads(json.dumps(
         {"seeds": grid.seeds, "base": grid.base, "blocks": grid.blocks, "batch_size": grid.batch_size})),
-        "smoke": args.smoke, "counts": counts, "records": len(records), "summary": table,
+        "smoke": args.smoke, "counts": counts, "records": len(records),
+        # compute behind the records (each batch's wall time, whichever run made it); total_wall_seconds
+        # is this invocation only (a resumed run skips what was recorded)
+        "records_wall_seconds": sum((r.get("meta") or {}).get("wall_seconds") or 0.0 for r in records),
+        "summary": table,
         "figures": ["summary.png"]}
     path = finish(out, payload, started)
     print(markdown(table, metrics))

@@ -55,13 +55,14 @@ def summary_plot(records: list[dict], metrics: dict[str, str], path: str | Path,
                 name = ", ".join(f"{k}={v}" for k, v in zip(by, g)) or None
                 line = ax.errorbar(xs, mean, yerr=std, marker="o", ms=4, capsize=3, lw=1.2, label=name)
                 dx, dy = zip(*dots)
-                ax.scatter(dx, dy, s=9, alpha=0.35, color=line[0].get_color(), lw=0)
+                ax.scatter(dx, dy, s=14, alpha=0.55, color=line[0].get_color(), lw=0,
+                           label="one seed" if not by and j == 0 else None)
                 ax.set_title(f"{label}\n(mean ± sd over {int(n.max())} seeds)" if label else
                              f"mean ± sd over {int(n.max())} seeds", fontsize=8)
             ax.set_xlabel(x)
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
-            if by:
+            if by or j == 0:
                 ax.legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
