@@ -37,8 +37,22 @@ The wheel track is narrower than the paper's effective wheel base W (0.458 m for
 paper command (vl, vr) at base W to rim speeds at the physical track with the same
 v = (vl + vr) / 2 and omega = (vr - vl) / W, so the robot moves as the paper's.
 
+Tuned for speed without losing the paper scene's motion (measured on C MuJoCo and
+MJX alike, 30 ticks from rest, nothing touching): timestep tick / 4 = 8.25 ms, Newton
+with 3 iterations (2 suffice for driving but leave impacts unconverged: the kicked
+ball jumps) and one line-search step, elliptic friction cones (pyramidal ones let the
+spins creep, 0.13 rad off after 1 s), implicitfast integration. The robot then ends
+within 5 mm and 0.004 rad of the paper scene for each primitive held, within 6 mm and
+0.013 rad for random sequences. The ball-chassis bounce is near elastic (ball leaves
+at 1.6-2.5 x the robot's speed, 2 being elastic) and the rolling ball loses x0.8 per
+tick as in the paper scene.
+
 `MjxParams` holds the physics; `MjxSceneParams` is `SoccerParams` plus a
 `physics` field, so code written for the paper scene's params runs unchanged.
+`MjxParams.standin()` is the "real robot" stand-in: a physics stand-in for the
+paper's real-robot disturbances (the 128 x 120 image with features / 4 in whole
+pixels, 1 px sensor noise, tyres of friction 0.6 that slip under the 11-22 m/s^2 the
+commands ask for, a ball whose centre of mass is 8 mm off centre), not a real robot.
 """
 from __future__ import annotations
 
