@@ -138,7 +138,7 @@ class MujocoCScene(MjxScene):
         # One MjData per thread; a pool of 0 threads runs on the calling thread.
         self._datas = [mujoco.MjData(m) for _ in range(self.threads)]
         self._pool = rollout.Rollout(nthread=self.threads if self.threads > 1 else 0)
-        self._lock = threading.Lock()   # the MjData are shared by concurrent callbacks
+        self._lock = threading.Lock()
         base = np.asarray(jax.jit(_tunable_vector)(self.params), np.float32)
         self._variants = [(base, m)]
         # Host-side counters (diagnostics only): boundary crossings, env-ticks stepped by
@@ -216,9 +216,9 @@ class MujocoCScene(MjxScene):
             state0 = np.zeros((live.size, self._nstate))   # time 0, qpos, qvel, act
             state0[:, 1:] = out[live]
             control = np.repeat(ctrl[live, None, :].astype(np.float64), substeps, axis=1)
-            models = self._models(shared if len(shared) == 1 else tun[live])
             states = np.empty((live.size, substeps, self._nstate))
-            with self._lock:
+            with self._lock:   # the MjData and the model cache are shared by concurrent callbacks
+                models = self._models(shared if len(shared) == 1 else tun[live])
                 t0 = time.perf_counter()
                 self._pool.rollout(models, self._datas, state0, control, state=states)
                 self.stats["rollout_seconds"] += time.perf_counter() - t0
