@@ -357,4 +357,8 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    # Run the module under its importable name: Ray workers then unpickle the experiment
+    # by reference (experiments.sweep.Table1Sweep), not as a copy of __main__.
+    from experiments import sweep
+
+    sweep.main()
