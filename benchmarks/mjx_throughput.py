@@ -20,9 +20,10 @@ same random primitive per env and tick (drawn before timing):
   and `env` (`scene.step_batch`), from the same starts and primitives.
 
 `ratio_vs_mujoco_c` = MJX physics steps/s over C MuJoCo physics steps/s, per B (below 1:
-C is faster on this CPU). `mujoco_c_in_jax_vs_bare` = the in-JAX C physics steps/s over
+C is faster on this CPU); `ratio_vs_mujoco_c_cpu` the same per CPU second of each (all
+threads), steadier when other jobs share the machine. `mujoco_c_in_jax_vs_bare` = the in-JAX C physics steps/s over
 bare `mujoco.rollout`'s (the cost of the JAX boundary, one crossing per tick instead of
-one rollout call for all ticks). Compile time is measured apart and excluded; rates are of the
+one rollout call for all ticks; `_cpu`: per CPU second, steadier on a shared machine). Compile time is measured apart and excluded; rates are of the
 best of `repeats` timed calls (medians and CPU-time rates alongside: the machine may be
 shared). Terminal envs stay in the batch, as in every batched rollout.
 """
@@ -157,19 +158,21 @@ def main(argv=None):
         c_jax_env, _ = bench_jitted(c_env, (c_starts, prims), num_envs * ticks, repeats)
         c_jax_env["physics_steps_per_s"] = c_jax_env["per_s"] * substeps
         c_in_jax = dict(physics=c_jax_physics, env=c_jax_env,
-                        vs_bare=c_jax_physics["per_s"] / c["per_s"])
+                        vs_bare=c_jax_physics["per_s"] / c["per_s"],
+                        vs_bare_cpu=c_jax_physics["per_cpu_s"] / c["per_cpu_s"])
 
         per_b[str(num_envs)] = dict(
             num_envs=num_envs, ticks_per_call=ticks, physics_steps_per_call=steps,
             mjx_physics=mjx_physics, mjx_env=mjx_env, mujoco_c=c,
             ratio_vs_mujoco_c=mjx_physics["per_s"] / c["per_s"], mujoco_c_in_jax=c_in_jax,
+            ratio_vs_mujoco_c_cpu=mjx_physics["per_cpu_s"] / c["per_cpu_s"],
             running_fraction_end=float(jnp.mean(final.event == RUNNING)))
         print(f"B={num_envs:5d}  MJX {mjx_physics['per_s'] / 1e3:7.1f} k steps/s "
               f"(compile {mjx_physics['compile_s']:.0f} s), env {mjx_env['per_s'] / 1e3:6.2f} k ticks/s"
               f"  | C rollout ({threads} threads) {c['per_s'] / 1e3:7.1f} k steps/s"
               f"  | MJX / C {per_b[str(num_envs)]['ratio_vs_mujoco_c']:.3f}", flush=True)
         print(f"         mujoco_c in JAX {c_jax_physics['per_s'] / 1e3:7.1f} k steps/s "
-              f"(x{c_in_jax['vs_bare']:.2f} of bare rollout), env {c_jax_env['per_s'] / 1e3:6.2f} k ticks/s",
+              f"(x{c_in_jax['vs_bare']:.2f} of bare rollout, x{c_in_jax['vs_bare_cpu']:.2f} per CPU s), env {c_jax_env['per_s'] / 1e3:6.2f} k ticks/s",
               flush=True)
 
     physics = params.physics
@@ -186,10 +189,12 @@ def main(argv=None):
         mjx_env_ticks_per_s={b: e["mjx_env"]["per_s"] for b, e in per_b.items()},
         mujoco_c_physics_steps_per_s={b: e["mujoco_c"]["per_s"] for b, e in per_b.items()},
         ratio_vs_mujoco_c={b: e["ratio_vs_mujoco_c"] for b, e in per_b.items()},
+        ratio_vs_mujoco_c_cpu={b: e["ratio_vs_mujoco_c_cpu"] for b, e in per_b.items()},
         mujoco_c_in_jax_physics_steps_per_s={b: e["mujoco_c_in_jax"]["physics"]["per_s"]
                                              for b, e in per_b.items()},
         mujoco_c_in_jax_env_ticks_per_s={b: e["mujoco_c_in_jax"]["env"]["per_s"] for b, e in per_b.items()},
         mujoco_c_in_jax_vs_bare={b: e["mujoco_c_in_jax"]["vs_bare"] for b, e in per_b.items()},
+        mujoco_c_in_jax_vs_bare_cpu={b: e["mujoco_c_in_jax"]["vs_bare_cpu"] for b, e in per_b.items()},
         total_wall_seconds=time.perf_counter() - started)
     payload.update(run_metadata())
     path = write_json_atomic(args.out / "results.json", payload)
