@@ -113,7 +113,8 @@ def explore(scene: Scene, params, key, num_envs: int, num_ticks: int):
         return s, (s, jnp.sum(alive))
 
     _, (visited, alive) = jax.lax.scan(body, states, None, length=num_ticks)
-    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), visited), jnp.sum(alive)
+    flat = num_ticks * num_envs  # explicit: leaves may have zero-size axes (MJX contact buffers)
+    return jax.tree.map(lambda x: x.reshape((flat,) + x.shape[2:]), visited), jnp.sum(alive)
 
 
 def record_rollout(scene: Scene, params, state: SceneState, primitive_fn, num_ticks: int, key=None):
