@@ -41,8 +41,18 @@ from sensorseg_jax.sensing.camera import FEATURE_NAMES, FEATURE_RANGES, project_
 
 @pytree_dataclass
 class MjxWorld:
-    data: mjx.Data       # the full MJX state of one env
+    data: mjx.Data       # the MJX state of one env, its empty arrays as None (see `compact`)
     key: jnp.ndarray     # PRNG key of the sensor noise
+
+
+def compact(data: mjx.Data) -> mjx.Data:
+    """`data` with its zero-size arrays (mocap, sensors, tendons: none here) set to None.
+
+    Generic pytree code over batches of states, such as reshaping every leaf with
+    `reshape((-1,) + shape[2:])`, fails on an empty leaf; without them it cannot.
+    `MjxScene.full_data` puts them back before MJX steps.
+    """
+    return jax.tree.map(lambda x: None if x.size == 0 else x, data)
 
 
 @pytree_dataclass
@@ -86,6 +96,7 @@ class MjxScene(Scene):
         self.mj_model = build_model(self.params)
         self.index = ModelIndex.of(self.mj_model)
         self.model = mjx.put_model(self.mj_model, impl="jax")
+        self._template = mjx.make_data(self.model)
         self._paper = PaperScene(self.primitive_set)
         self._rest_qpos = self._settled_qpos()
 
@@ -123,6 +134,10 @@ class MjxScene(Scene):
             dof_damping=m.dof_damping.at[i.ball_dof:i.ball_dof + 3].set(v["ball_damping"]),
             body_ipos=m.body_ipos.at[i.ball_body, 0].set(v["ball_com_offset"]))
 
+    def full_data(self, data: mjx.Data) -> mjx.Data:
+        """The complete `mjx.Data` of a compacted one (empty arrays restored)."""
+        return jax.tree.map(lambda t, x: t if x is None else x, self._template, data)
+
     def poses(self, world: MjxWorld) -> Poses:
         q, i = world.data.qpos, self.index   # [..., nq]: works batched too
         return Poses(robot_xy=q[..., i.robot_qpos:i.robot_qpos + 2],
@@ -141,7 +156,7 @@ class MjxScene(Scene):
         # A moving ball starts rolling: spin about the horizontal axis normal to its velocity.
         qvel = qvel.at[i.ball_dof:i.ball_dof + 2].set(vel)
         qvel = qvel.at[i.ball_dof + 3:i.ball_dof + 5].set(jnp.stack([-vel[1], vel[0]]) / radius)
-        data = mjx.make_data(self.model).replace(qpos=qpos, qvel=qvel)
+        data = compact(self._template.replace(qpos=qpos, qvel=qvel))
         return MjxWorld(data=data, key=jax.random.PRNGKey(0) if key is None else key)
 
     # --- observation -----------------------------------------------------------------
@@ -197,10 +212,10 @@ class MjxScene(Scene):
         """One 33 ms tick of physics: a scan of mjx.step under a paper wheel command (m/s)."""
         model = self.model_for(params)
         left, right = wheel_targets(command, params)
-        data = data.replace(ctrl=jnp.stack([left, right]).astype(data.ctrl.dtype))
+        data = self.full_data(data).replace(ctrl=jnp.stack([left, right]).astype(data.ctrl.dtype))
         data, _ = jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None,
                                length=params.physics.substeps)
-        return data
+        return compact(data)
 
     def step(self, state: SceneState, primitive, params: MjxSceneParams) -> SceneState:
         return self.step_command(state, self.wheel_table[primitive] * params.max_speed, params)
@@ -225,4 +240,4 @@ class MjxScene(Scene):
 cpu_linalg.install()
 register_scene("mjx", MjxScene)
 
-__all__ = ["MjxScene", "MjxWorld", "Poses", "MjxParams", "MjxSceneParams"]
+__all__ = ["MjxScene", "MjxWorld", "Poses", "MjxParams", "MjxSceneParams", "compact"]
