@@ -18,6 +18,7 @@ from tqdm import tqdm
 from experiments.common import base_parser, finish
 from sensorseg_jax.learning.evaluation import evaluate, make_starts
 from sensorseg_jax.methods import method2 as m2
+from sensorseg_jax.plotting.states import state_map_figure
 from sensorseg_jax.scenes import make_scene, scene_names
 from sensorseg_jax.sensing.obs import Obs
 
@@ -137,69 +138,53 @@ def abbreviation(name: str) -> str:
     return "".join(part[0].upper() for part in name.split("_"))
 
 
-def state_slice(policy: m2.Method2Policy, scene, n1: int = 136, n3: int = 121):
-    """States and the greedy first primitive over (x1, x3), x2 = x4 = x5 = 0, both in view."""
+def ball_goal_plane(scene, n1: int = 136, n3: int = 121):
+    """The paper's slice (Figs. 8, 14, 18): a grid over ball size x1 and goal size x3 with
+    ball and goal centred and the goal frontal (x2 = x4 = x5 = 0). Returns (x1, x3,
+    vectors f32[n3 * n1, m], row-major with x3 along the rows)."""
     (lo1, hi1), (lo3, hi3) = scene.feature_ranges[0], scene.feature_ranges[2]
     x1, x3 = np.linspace(lo1, hi1, n1), np.linspace(lo3, hi3, n3)
     g1, g3 = np.meshgrid(x1, x3)
     x = np.zeros(g1.shape + (scene.obs_dim,), np.float32)
     x[..., 0], x[..., 2] = g1, g3
-    obs = Obs(x=jnp.asarray(x.reshape(-1, scene.obs_dim)), visible=jnp.ones((x1.size * x3.size, 2), bool),
-              side=jnp.ones((x1.size * x3.size, 2), jnp.int32))
+    return x1, x3, jnp.asarray(x.reshape(-1, scene.obs_dim))
+
+
+def state_slice(policy: m2.Method2Policy, scene):
+    """States and the greedy first primitive over the ball-goal plane, both in view."""
+    x1, x3, x = ball_goal_plane(scene)
+    n = x.shape[0]
+    obs = Obs(x=x, visible=jnp.ones((n, 2), bool), side=jnp.ones((n, 2), jnp.int32))
 
     def one(o):
         prim, carry = policy.act(policy.init(o), o, jax.random.PRNGKey(0))
         return carry.state, prim, carry.action
 
     states, prims, actions = jax.jit(jax.vmap(one))(obs)
-    shape = g1.shape
+    shape = (x3.size, x1.size)
     return x1, x3, np.asarray(states).reshape(shape), np.asarray(prims).reshape(shape), \
         np.asarray(actions).reshape(shape)
 
 
 def plot_state_slice(path: Path, policy: m2.Method2Policy, scene, title: str) -> dict:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     x1, x3, states, prims, actions = state_slice(policy, scene)
     R, M = policy.target_ok.shape[0], policy.num_primitives
     names = [abbreviation(n) for n in scene.primitive_names]
-    fig, ax = plt.subplots(figsize=(6.5, 5.5))
-    ids = np.unique(states)
-    remap = np.searchsorted(ids, states)
-    ax.imshow(remap, origin="lower", aspect="auto", cmap="tab20", interpolation="nearest",
-              extent=(x1[0], x1[-1], x3[0], x3[-1]), alpha=0.55)
-    edge = np.zeros(states.shape, bool)  # cells whose neighbour is in another state
-    edge[:, 1:] |= states[:, 1:] != states[:, :-1]
-    edge[1:, :] |= states[1:, :] != states[:-1, :]
-    ax.imshow(np.ma.masked_where(~edge, edge.astype(float)), origin="lower", aspect="auto", cmap="gray_r",
-              vmin=0, vmax=1, interpolation="nearest", extent=(x1[0], x1[-1], x3[0], x3[-1]))
-    for k in ids:
+    texts = {}
+    for k in np.unique(states):
         sel = states == k
-        if sel.sum() < 12:
-            continue
-        rows, cols = np.nonzero(sel)
-        i, j = int(np.median(rows)), int(np.median(cols))
         a = int(np.bincount(actions[sel]).argmax())
         p = names[int(np.bincount(prims[sel]).argmax())]
-        label = p if R <= a < R + M else (f"{p}*" if a == R + M else f"{p}>{a}")
-        ax.text(x1[j], x3[i], f"{k}\n{label}", ha="center", va="center", fontsize=7)
+        texts[k] = f"{k}\n" + (p if R <= a < R + M else (f"{p}*" if a == R + M else f"{p}>{a}"))
     # Representatives near the slice (ball and goal roughly centred, goal roughly frontal).
     z = np.asarray(policy.data.s)
     near = np.asarray(policy.data.valid & policy.data.observed) & (np.abs(z[:, 1]) < 0.05) \
         & (np.abs(z[:, 3]) < 0.05) & (np.abs(z[:, 4]) < 0.1)
     scale = np.asarray(scene.feature_scale)
-    ax.scatter(z[near, 0] * scale[0], z[near, 2] * scale[2], s=4, c="k", alpha=0.5,
-               label="representatives near the slice")
-    ax.set_xlabel(scene.feature_names[0] + " [px]")
-    ax.set_ylabel(scene.feature_names[2] + " [px]")
-    ax.set_title(title, fontsize=9)
-    ax.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return {"states_in_slice": int(len(ids)), "representatives_near_slice": int(near.sum())}
+    info = state_map_figure(x1, x3, states, texts, path, title, scene.feature_names[0] + " [px]",
+                            scene.feature_names[2] + " [px]",
+                            points=(z[near, 0] * scale[0], z[near, 2] * scale[2], "representatives near the slice"))
+    return {**info, "representatives_near_slice": int(near.sum())}
 
 
 def evaluate_policy(scene, params, learner, cfg, num_trials: int, seed: int, explore: float = 0.0):

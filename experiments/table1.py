@@ -26,7 +26,7 @@ from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.methods import grid as G
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.plotting.states import table1_figure
-from sensorseg_jax.results import to_jsonable, write_json_atomic
+from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene, scene_names
 
 PAPER = {
@@ -88,11 +88,6 @@ def run_method1(scene, params, m1cfg: M.Method1Config, key, starts, progress):
             "construction": {k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")}}
 
 
-def fingerprint(method: str, cfg: Table1Config, seed: int) -> str:
-    blob = json.dumps(to_jsonable({"method": method, "cfg": cfg, "seed": seed}), sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
 def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progress: bool = True):
     """Run (or reload) every row; each finished row is written at once."""
     from tqdm.auto import tqdm
@@ -106,23 +101,18 @@ def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progr
     bar = tqdm(METHODS, desc="Table 1", unit="row", disable=not progress)
     for i, method in enumerate(bar):
         bar.set_postfix(row=method)
-        path = out / "rows" / f"{method}.json"
-        fp = fingerprint(method, cfg, seed)
-        if not fresh and path.exists():
-            saved = json.loads(path.read_text())
-            if saved.get("fingerprint") == fp:
-                rows.append(saved)
-                continue
-        t0 = time.perf_counter()
         key = jax.random.fold_in(jax.random.PRNGKey(seed), i)
-        if method == "previous_work":
-            row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
-        else:
-            row = run_method1(scene, params, getattr(cfg, method), key, starts, progress)
-        row = {"method": method, **row, "wall_seconds": time.perf_counter() - t0,
-               "starts_digest": digest, "fingerprint": fp}
-        write_json_atomic(path, row)
-        rows.append(json.loads(json.dumps(to_jsonable(row))))
+
+        def compute(method=method, key=key):
+            t0 = time.perf_counter()
+            if method == "previous_work":
+                row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
+            else:
+                row = run_method1(scene, params, getattr(cfg, method), key, starts, progress)
+            return {"method": method, **row, "wall_seconds": time.perf_counter() - t0, "starts_digest": digest}
+
+        rows.append(load_or_run(out / "rows" / f"{method}.json", {"method": method, "cfg": cfg, "seed": seed},
+                                compute, fresh))
     return rows
 
 

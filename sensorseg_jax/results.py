@@ -2,13 +2,14 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import platform
 import subprocess
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -71,3 +72,22 @@ def run_metadata() -> dict:
                    "machine": platform.machine(), "processor": platform.processor() or None},
         "commit": commit,
     }
+
+
+def fingerprint(spec: Any) -> str:
+    """A short digest of everything that determines a result (configs, seeds, names)."""
+    blob = json.dumps(to_jsonable(spec), sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def load_or_run(path: str | os.PathLike, spec: Any, compute: Callable[[], dict], fresh: bool = False) -> dict:
+    """Resume: the result saved at `path` if it was made from the same `spec`, else
+    `compute()`, saved at once (atomically) with the spec's fingerprint."""
+    path, fp = Path(path), fingerprint(spec)
+    if not fresh and path.exists():
+        saved = json.loads(path.read_text())
+        if saved.get("fingerprint") == fp:
+            return saved
+    result = {**compute(), "fingerprint": fp}
+    write_json_atomic(path, result)
+    return json.loads(json.dumps(to_jsonable(result)))

@@ -96,25 +96,36 @@ def random_rollouts(scene: Scene, params, key, num_envs: int, max_ticks, stop_fn
     return result, primitives, keep
 
 
-def explore(scene: Scene, params, key, num_envs: int, num_ticks: int):
-    """Every state visited by `num_envs` random-primitive runs of `num_ticks` ticks.
+def record_runs(scene: Scene, params, key, num_envs: int, num_ticks: int, keep: Callable = lambda s: s):
+    """`num_envs` runs, each of one random primitive repeated `num_ticks` ticks from a fresh start.
 
-    Each env repeats one random primitive from a fresh start. Returns the visited
-    states flattened to [num_envs * num_ticks] (terminal ones included; callers
-    skip them) and the ticks simulated.
+    Returns (keep(state) per tick stacked to [num_ticks + 1, num_envs], the start
+    first; the primitive of each run, i32[num_envs]). Terminal states stay put.
     """
     k_reset, k_act = jax.random.split(key)
     states = scene.reset_batch(k_reset, params, num_envs)
     prims = jax.random.randint(k_act, (num_envs,), 0, scene.num_primitives)
 
     def body(s, _):
-        alive = s.event == RUNNING
         s = scene.step_batch(s, prims, params)
-        return s, (s, jnp.sum(alive))
+        return s, keep(s)
 
-    _, (visited, alive) = jax.lax.scan(body, states, None, length=num_ticks)
+    _, visited = jax.lax.scan(body, states, None, length=num_ticks)
+    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), keep(states), visited), prims
+
+
+def explore(scene: Scene, params, key, num_envs: int, num_ticks: int):
+    """Every state visited by `num_envs` random-primitive runs of `num_ticks` ticks.
+
+    Each env repeats one random primitive from a fresh start. Returns the visited
+    states (after each tick) flattened to [num_envs * num_ticks] (terminal ones
+    included; callers skip them) and the ticks simulated.
+    """
+    runs, _ = record_runs(scene, params, key, num_envs, num_ticks)
+    visited = jax.tree.map(lambda x: x[1:], runs)
     flat = num_ticks * num_envs  # explicit: leaves may have zero-size axes (MJX contact buffers)
-    return jax.tree.map(lambda x: x.reshape((flat,) + x.shape[2:]), visited), jnp.sum(alive)
+    return jax.tree.map(lambda x: x.reshape((flat,) + x.shape[2:]), visited), \
+        jnp.sum(runs.event[:-1] == RUNNING)
 
 
 def record_rollout(scene: Scene, params, state: SceneState, primitive_fn, num_ticks: int, key=None):

@@ -112,3 +112,77 @@ def test_one_tick_states_from_transitions_hug_the_goal():
     assert summary["explore_ticks"] > 0 and summary["search_ticks"] >= summary["explore_ticks"]
     with pytest.raises(ParamError, match="action_ticks"):
         M.Method1Config(explore_envs=16, action_ticks=5).validate()
+
+
+# ---- offline construction from a motion log (the paper's real-robot method 1) ----
+
+def hand_log():
+    """Four runs of five ticks (see the expected arrivals in the test)."""
+    T, F = True, False
+    running = [[T, T, T, T, T], [T, T, T, F, F], [T, T, F, F, F], [T, T, T, T, T]]
+    observed = [[T, T, T, T, T], [T, F, T, T, T], [T, T, T, T, T], [T, T, F, T, T]]
+    scored = [[F] * 5, [F, F, F, T, F], [F] * 5, [F] * 5]
+    owner = [[-1, -1, 3, -1, -1], [-1] * 5, [-1, -1, -1, 5, -1], [-1, -1, 4, -1, 7]]
+    log = M.MotionLog(x=jnp.zeros((4, 5, 2)), observed=jnp.array(observed), running=jnp.array(running),
+                      scored=jnp.array(scored), code=jnp.zeros((4, 5), jnp.int32), prim=jnp.zeros(4, jnp.int32))
+    return log, jnp.array(owner, jnp.int32)
+
+
+def test_first_arrival_counts_ticks_to_the_first_state_or_goal_within_the_run():
+    log, owner = hand_log()
+    dist, dest = map(np.asarray, M.first_arrival(log, owner))
+    far = M.FAR
+    # run 0: the state at tick 2 is reached from ticks 0 and 1; nothing after it
+    np.testing.assert_array_equal(dist[0], [2, 1, far, far, far])
+    np.testing.assert_array_equal(dest[0, :2], [3, 3])
+    # run 1: scores at tick 3 (-1 = the goal); tick 1 is out of view but the run goes on
+    np.testing.assert_array_equal(dist[1], [3, 2, 1, far, far])
+    np.testing.assert_array_equal(dest[1, :3], [-1, -1, -1])
+    # run 2: the run ends (ball or robot out) at tick 2 before the state at tick 3
+    np.testing.assert_array_equal(dist[2], [far] * 5)
+    # run 3: a state seen with the view lost (tick 2) is no arrival; the first real one is at tick 4
+    np.testing.assert_array_equal(dist[3], [4, 3, 2, 1, far])
+    np.testing.assert_array_equal(dest[3, :4], [7, 7, 7, 7])
+
+
+def test_record_vectors_keeps_the_fewest_whole_runs_that_reach_the_count():
+    log = M.record_vectors(SCENE, PARAMS, jax.random.PRNGKey(0), 3000, 50, chunk=16)
+    per_run = np.asarray(log.running).sum(1)
+    assert per_run.sum() >= 3000 > per_run[:-1].sum()
+    assert int(log.num_vectors) == per_run.sum() and int(log.ticks) == np.asarray(log.running)[:, :-1].sum()
+    assert np.all(np.asarray(log.running)[:, 0])  # every run starts from a live reset
+    with pytest.raises(ParamError, match="num_vectors"):
+        M.record_vectors(SCENE, PARAMS, jax.random.PRNGKey(0), 0, 50)
+
+
+@pytest.fixture(scope="module")
+def log_built():
+    cfg = dataclasses.replace(CFG, max_stages=4)
+    log = M.record_vectors(SCENE, PARAMS, jax.random.PRNGKey(0), 20000, cfg.action_ticks)
+    return cfg, log, M.build_from_log(SCENE, cfg, log, progress=False)
+
+
+def test_states_from_a_log_of_20000_vectors_point_at_the_goal_and_chain(log_built):
+    cfg, log, result = log_built
+    centre = PARAMS.size / 2
+    for action, (x, y) in stage_states(result, 1):  # moving `action` from the mean heads to the goal
+        side = {"up": centre - y, "down": y - centre, "right": centre - x, "left": x - centre}[action]
+        assert side > PARAMS.goal_radius, (action, x, y)
+    trans, rank = np.asarray(result.build.transitions), np.asarray(result.policy.ells.rank)
+    active = np.asarray(result.policy.ells.active)
+    assert active.sum() >= 4
+    for j in np.flatnonzero(active):
+        dest = np.flatnonzero(trans[j])
+        assert dest.size > 0 and all(d == active.size or rank[d] < rank[j] for d in dest)
+    summary = M.summary(SCENE, cfg, result)
+    assert summary["search_ticks"] == int(log.ticks)  # the log is the whole search
+    assert np.all(np.diff(summary["coverage_per_stage"]) > 0)
+
+
+def test_a_log_build_is_deterministic_and_its_policy_scores(log_built):
+    cfg, log, result = log_built
+    again = M.build_from_log(SCENE, cfg, log, progress=False)
+    for a, b in zip(jax.tree.leaves(result), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    starts = ev.make_starts(SCENE, PARAMS, 500, seed=3)
+    assert ev.evaluate(SCENE, PARAMS, starts, result.policy)["success_rate"] > 0.5

@@ -4,6 +4,7 @@ import json
 import pytest
 
 from experiments import table1
+from sensorseg_jax.results import fingerprint
 
 
 @pytest.fixture(scope="module")
@@ -45,5 +46,7 @@ def test_a_rerun_reuses_finished_rows(smoke_run, tmp_path):
     after = {p.name: p.read_text() for p in (out / "rows").iterdir()}
     assert before == after
     # another seed is another run: nothing reused
-    assert table1.fingerprint("proposed", table1.Table1Config.smoke(), 3) != \
-        table1.fingerprint("proposed", table1.Table1Config.smoke(), 4)
+    spec = {"method": "proposed", "cfg": table1.Table1Config.smoke(), "seed": 3}
+    assert fingerprint(spec) != fingerprint({**spec, "seed": 4})
+    saved = json.loads((out / "rows" / "proposed.json").read_text())
+    assert saved["fingerprint"] == fingerprint(spec)

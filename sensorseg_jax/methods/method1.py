@@ -26,7 +26,7 @@ from sensorseg_jax.learning.policy import Policy
 from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.pytree import pytree_dataclass, static
-from sensorseg_jax.rollouts import REACHED, explore, random_rollouts
+from sensorseg_jax.rollouts import REACHED, explore, random_rollouts, record_runs
 from sensorseg_jax.scenes.base import GOAL, RUNNING, Scene
 from sensorseg_jax.sensing.obs import Obs, lost_code, num_lost_codes
 
@@ -278,6 +278,146 @@ def make_transition_stage(scene: Scene, params, config: Method1Config):
     return stage
 
 
+@pytree_dataclass
+class MotionLog:
+    """Logged robot motion, the paper's real-robot data (about 20,000 sampled vectors).
+
+    Runs of one random primitive repeated from a random start, [R runs, T + 1 ticks],
+    the start first. The state space is then constructed offline from the log
+    (`build_from_log`): from tick t of a run, "repeating its primitive reached Z_T"
+    means a later tick of the same run first arrived in Z_T (or scored), at most
+    `action_ticks` later, before the run ended.
+    """
+
+    x: jnp.ndarray          # f32[R, T1, m]
+    observed: jnp.ndarray   # bool[R, T1] ball and goal in view
+    running: jnp.ndarray    # bool[R, T1] no event yet: a vector the robot really sampled
+    scored: jnp.ndarray     # bool[R, T1] the run scored on this tick
+    code: jnp.ndarray       # i32[R, T1] lost code
+    prim: jnp.ndarray       # i32[R] the run's primitive
+
+    @property
+    def num_vectors(self):
+        """Vectors the robot sampled: every tick before an event, starts included."""
+        return jnp.sum(self.running)
+
+    @property
+    def ticks(self):
+        """Ticks simulated (robot time): one per running tick that was stepped."""
+        return jnp.sum(self.running[:, :-1])
+
+
+def record_motion(scene: Scene, params, key, num_runs: int, num_ticks: int) -> MotionLog:
+    """Log `num_runs` random-primitive runs of `num_ticks` ticks (jittable)."""
+    def keep(s):
+        return (s.obs.x, s.obs.observed, s.event, jax.vmap(lost_code)(s.obs))
+
+    (x, observed, event, code), prim = record_runs(scene, params, key, num_runs, num_ticks, keep)
+    running = event == RUNNING
+    scored = (event == GOAL) & jnp.concatenate([jnp.zeros_like(running[:1]), running[:-1]])
+    return MotionLog(*(jnp.swapaxes(a, 0, 1) for a in (x, observed, running, scored, code)), prim=prim)
+
+
+def record_vectors(scene: Scene, params, key, num_vectors: int, num_ticks: int, chunk: int = 256) -> MotionLog:
+    """Log runs (`chunk` at a time) until about `num_vectors` vectors: the fewest whole runs
+    that sample at least that many."""
+    check_batch_size("num_vectors", num_vectors)
+    record = jax.jit(lambda k: record_motion(scene, params, k, chunk, num_ticks))
+    logs, total = [], 0
+    while total < num_vectors:
+        logs.append(record(jax.random.fold_in(key, len(logs))))
+        total += int(logs[-1].num_vectors)
+    log = jax.tree.map(lambda *a: jnp.concatenate(a), *logs)
+    runs = int(np.searchsorted(np.cumsum(np.asarray(log.running).sum(1)), num_vectors)) + 1
+    return jax.tree.map(lambda a: a[:runs], log)
+
+
+FAR = 1 << 20  # "never arrives": more ticks than any run
+
+
+def first_arrival(log: MotionLog, owner):
+    """Per tick t: (ticks until the run first arrives in a state or scores, the slot arrived
+    in, or -1 for the goal). `owner`: i32[R, T1] slot of each vector, -1: in no state."""
+    hit = log.scored | (log.running & log.observed & (owner >= 0))
+    carry_on = log.running & ~hit
+    dest_here = jnp.where(log.scored, -1, owner)
+
+    def back(carry, u):
+        dist, dest = carry
+        h, c, d = u
+        dist = jnp.where(h, 1, jnp.where(c, jnp.minimum(dist + 1, FAR), FAR))
+        dest = jnp.where(h, d, dest)
+        return (dist, dest), (dist, dest)
+
+    R = owner.shape[0]
+    cols = jax.tree.map(lambda a: a[:, 1:].T, (hit, carry_on, dest_here))
+    _, (dist, dest) = jax.lax.scan(back, (jnp.full(R, FAR), jnp.full(R, -1)), cols, reverse=True)
+    pad = lambda a, v: jnp.concatenate([a.T, jnp.full((R, 1), v, a.dtype)], axis=1)  # noqa: E731
+    return pad(dist, FAR), pad(dest, -1)
+
+
+def make_log_stage(scene: Scene, config: Method1Config):
+    """One stage from a `MotionLog`: (BuildState, log, owner, cover_x) -> (BuildState, owner)."""
+    scale = jnp.asarray(scene.feature_scale)
+    A = scene.num_primitives
+
+    def stage(bs: BuildState, log: MotionLog, owner, cover_x):
+        slots = bs.ells.active.shape[0]
+        dist, dest = first_arrival(log, owner)
+        start = log.running & log.observed & (owner < 0)
+        success = start & (dist <= config.action_ticks) & ~bs.finished
+        prims = jnp.broadcast_to(log.prim[:, None], owner.shape)
+        flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
+        base = jnp.minimum(bs.num_stages, config.max_stages - 1) * A
+        out = _add_stage(bs, config, scale, flat(log.x), flat(prims), flat(success),
+                         flat(jnp.where(dest < 0, slots, dest)), jnp.int32(0), cover_x)
+        new = jax.tree.map(lambda a: jax.lax.dynamic_slice_in_dim(a, base, A), out.ells)
+        new = new.replace(active=new.active & (out.num_stages > bs.num_stages))
+        local, inside = E.classify_batch(new, flat(log.x))
+        fresh = (owner < 0) & (inside & flat(log.observed & log.running)).reshape(owner.shape)
+        return out, jnp.where(fresh, base + local.reshape(owner.shape), owner)
+
+    return stage
+
+
+def log_lost_actions(scene: Scene, config: Method1Config, log: MotionLog, owner):
+    """`make_lost_actions` from the log: from each lost-view tick, did its run reach a state?"""
+    dist, _ = first_arrival(log, owner)
+    tried = log.running & ~log.observed
+    prims = jnp.broadcast_to(log.prim[:, None], owner.shape)
+    actions, wins, tries = lost_choice(log.code.ravel(), prims.ravel(), tried.ravel(),
+                                       (dist <= config.action_ticks).ravel(),
+                                       num_lost_codes(scene.num_objects), scene.num_primitives)
+    return actions, wins, tries, jnp.int32(0)
+
+
+def build_from_log(scene: Scene, config: Method1Config, log: MotionLog, progress: bool = True) -> Method1Result:
+    """Construct the state space offline from logged motion (the paper's real-robot method 1).
+
+    Coverage is measured on the log's own observed vectors; search time is the log's ticks.
+    """
+    config.validate()
+    from tqdm.auto import tqdm
+
+    cover_x = np.asarray(log.x)[np.asarray(log.running & log.observed)]
+    if cover_x.shape[0] == 0:
+        raise ParamError("the motion log has no vector with ball and goal in view")
+    bs = init_build(scene, config)
+    owner = jnp.full(log.running.shape, -1, jnp.int32)
+    stage = jax.jit(make_log_stage(scene, config))
+    bar = tqdm(total=config.max_stages, desc="method 1 from the log", unit="stage", disable=not progress,
+               leave=False)
+    for _ in range(config.max_stages):
+        bs, owner = stage(bs, log, owner, cover_x)
+        bar.update(1)
+        bar.set_postfix(states=int(bs.ells.active.sum()))
+        if bool(bs.finished):
+            break
+    bar.close()
+    lost_out = jax.jit(lambda o: log_lost_actions(scene, config, log, o))(owner)
+    return _finish(scene, config, bs, lost_out, explore_ticks=int(log.ticks))
+
+
 def make_lost_actions(scene: Scene, params, config: Method1Config):
     """For each lost code, the primitive that most often reaches a state in one action.
 
@@ -295,15 +435,23 @@ def make_lost_actions(scene: Scene, params, config: Method1Config):
                                            stop_fn=in_zone, stop_args=ells, observed=False,
                                            start_filter=is_observed)
         code = jax.vmap(lost_code)(res.start_obs)
-        idx = code * A + prims
-        tries = jax.ops.segment_sum(keep.astype(jnp.int32), idx, codes * A).reshape(codes, A)
-        wins = jax.ops.segment_sum((keep & res.success).astype(jnp.int32), idx, codes * A).reshape(codes, A)
-        rate = wins / jnp.maximum(tries, 1)
-        overall = jnp.argmax(jnp.sum(wins, 0) / jnp.maximum(jnp.sum(tries, 0), 1))
-        actions = jnp.where(jnp.sum(wins, 1) > 0, jnp.argmax(rate, 1), overall).astype(jnp.int32)
+        actions, wins, tries = lost_choice(code, prims, keep, res.success, codes, A)
         return actions, wins, tries, jnp.sum(res.ticks)
 
     return lost
+
+
+def lost_choice(code, prims, tried, success, num_codes: int, num_primitives: int):
+    """Per lost code, the primitive with the best success rate (the best overall where a code
+    never succeeded). Returns (actions i32[codes], wins, tries i32[codes, A])."""
+    A = num_primitives
+    idx = code * A + prims
+    tries = jax.ops.segment_sum(tried.astype(jnp.int32), idx, num_codes * A).reshape(num_codes, A)
+    wins = jax.ops.segment_sum((tried & success).astype(jnp.int32), idx, num_codes * A).reshape(num_codes, A)
+    rate = wins / jnp.maximum(tries, 1)
+    overall = jnp.argmax(jnp.sum(wins, 0) / jnp.maximum(jnp.sum(tries, 0), 1))
+    actions = jnp.where(jnp.sum(wins, 1) > 0, jnp.argmax(rate, 1), overall).astype(jnp.int32)
+    return actions, wins, tries
 
 
 @pytree_dataclass

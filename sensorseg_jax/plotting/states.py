@@ -104,6 +104,43 @@ def ellipsoid_slices_figure(states, names, path, fixed=(3, 4), free=(0, 1, 2), f
     plt.close(fig)
 
 
+def state_map_figure(xs, ys, labels, texts, path, title, xlabel, ylabel, points=None, min_cells: int = 12):
+    """A 2-D slice of a state space (Figs. 8, 14, 18): one colour per state, its edges, a text each.
+
+    labels: i32[len(ys), len(xs)] state per cell (-1: in no state, left white);
+    texts: {state: text}, written at the state's median cell when it has >= min_cells
+    cells; points: optional (x, y, legend label) drawn on top.
+    """
+    labels = np.asarray(labels)
+    extent = (xs[0], xs[-1], ys[0], ys[-1])
+    ids = np.unique(labels[labels >= 0])
+    fig, ax = plt.subplots(figsize=(6.5, 5.5))
+    colour = np.ma.masked_where(labels < 0, np.searchsorted(ids, labels) % 20)
+    ax.imshow(colour, origin="lower", aspect="auto", cmap="tab20", vmin=0, vmax=19, interpolation="nearest",
+              extent=extent, alpha=0.55)
+    edge = np.zeros(labels.shape, bool)  # cells whose neighbour is in another state
+    edge[:, 1:] |= labels[:, 1:] != labels[:, :-1]
+    edge[1:, :] |= labels[1:, :] != labels[:-1, :]
+    ax.imshow(np.ma.masked_where(~edge, edge.astype(float)), origin="lower", aspect="auto", cmap="gray_r",
+              vmin=0, vmax=1, interpolation="nearest", extent=extent)
+    for k in ids:
+        rows, cols = np.nonzero(labels == k)
+        if rows.size >= min_cells and k in texts:
+            ax.text(xs[int(np.median(cols))], ys[int(np.median(rows))], texts[k], ha="center", va="center",
+                    fontsize=7)
+    if points is not None:
+        px, py, name = points
+        ax.scatter(px, py, s=4, c="k", alpha=0.5, label=name)
+        ax.legend(loc="upper right", fontsize=7)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {"states_in_slice": int(ids.size)}
+
+
 def table1_figure(rows, paper, path):
     """Table 1 as three bar panels: states, search ticks (log), success with 95% CI; paper beside."""
     names = [r["method"] for r in rows]
