@@ -108,8 +108,8 @@ def state_map_figure(xs, ys, labels, texts, path, title, xlabel, ylabel, points=
     """A 2-D slice of a state space (Figs. 8, 14, 18): one colour per state, its edges, a text each.
 
     labels: i32[len(ys), len(xs)] state per cell (-1: in no state, left white);
-    texts: {state: text}, written at the state's median cell when it has >= min_cells
-    cells; points: optional (x, y, legend label) drawn on top.
+    texts: {state: text}, written inside the state near its median cell when it has
+    >= min_cells cells; points: optional (x, y, legend label) drawn on top.
     """
     labels = np.asarray(labels)
     extent = (xs[0], xs[-1], ys[0], ys[-1])
@@ -125,9 +125,9 @@ def state_map_figure(xs, ys, labels, texts, path, title, xlabel, ylabel, points=
               vmin=0, vmax=1, interpolation="nearest", extent=extent)
     for k in ids:
         rows, cols = np.nonzero(labels == k)
-        if rows.size >= min_cells and k in texts:
-            ax.text(xs[int(np.median(cols))], ys[int(np.median(rows))], texts[k], ha="center", va="center",
-                    fontsize=7)
+        if rows.size >= min_cells and k in texts:  # at the state's own cell nearest its median
+            i = np.argmin((rows - np.median(rows)) ** 2 + (cols - np.median(cols)) ** 2)
+            ax.text(xs[cols[i]], ys[rows[i]], texts[k], ha="center", va="center", fontsize=7)
     if points is not None:
         px, py, name = points
         ax.scatter(px, py, s=4, c="k", alpha=0.5, label=name)
