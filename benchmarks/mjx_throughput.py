@@ -40,23 +40,12 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from sensorseg_jax.results import run_metadata, write_json_atomic
+from benchmarks.timing import time_calls as _time
+from experiments.common import finish
 from sensorseg_jax.scenes import RUNNING, make_scene
 from sensorseg_jax.scenes.mjcf import build_model, wheel_targets
 
 BATCHES = (256, 1024, 4096)
-
-
-def _time(fn, repeats):
-    """Best and median wall seconds, and the CPU seconds (all threads) of the best call."""
-    times, cpu = [], []
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        times.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    best = int(np.argmin(times))
-    return times[best], float(np.median(times)), cpu[best]
 
 
 def _rates(work, best, median, cpu):
@@ -196,8 +185,7 @@ def main(argv=None):
         mujoco_c_in_jax_vs_bare={b: e["mujoco_c_in_jax"]["vs_bare"] for b, e in per_b.items()},
         mujoco_c_in_jax_vs_bare_cpu={b: e["mujoco_c_in_jax"]["vs_bare_cpu"] for b, e in per_b.items()},
         total_wall_seconds=time.perf_counter() - started)
-    payload.update(run_metadata())
-    path = write_json_atomic(args.out / "results.json", payload)
+    path = finish(args.out, payload, started)
     print(f"wrote {path}")
     return payload
 

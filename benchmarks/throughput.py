@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.numpy_step import NumpyPaperStep, from_jax_state
-from sensorseg_jax.results import run_metadata, write_json_atomic
+from benchmarks.timing import time_calls as _time
+from experiments.common import finish
 from sensorseg_jax.scenes import RUNNING, make_scene
 
 BATCHES = (1024, 4096, 16384)
@@ -32,18 +33,6 @@ LIMITS = ("CPU: XLA compiles the step into ~57 elementwise loop fusions and reco
           "no transcendental (cos/sin of the heading by series) but stays compute-bound at ~100 ns per "
           "env-tick per core; NumPy pays one pass over memory per array op. Terminal envs are computed "
           "and frozen, like in every batched rollout.")
-
-
-def _time(fn, repeats):
-    """Best and median wall seconds, and the CPU seconds (all threads) of the best call."""
-    times, cpu = [], []
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        times.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    best = int(np.argmin(times))
-    return times[best], float(np.median(times)), cpu[best]
 
 
 def bench_jax(scene, params, starts, prims, repeats):
@@ -120,8 +109,7 @@ def main(argv=None):
         jax_ticks_per_s={b: e["jax"]["ticks_per_s"] for b, e in per_b.items()},
         numpy_ticks_per_s={b: e["numpy"]["ticks_per_s"] for b, e in per_b.items()},
         substeps=params.substeps, limits=LIMITS, total_wall_seconds=time.perf_counter() - started)
-    payload.update(run_metadata())
-    path = write_json_atomic(args.out / "results.json", payload)
+    path = finish(args.out, payload, started)
     print(f"wrote {path}")
     return payload
 

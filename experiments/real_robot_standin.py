@@ -51,6 +51,8 @@ def parse(argv=None):
     parser.add_argument("--scene", default="mjx", choices=ENGINES,
                         help="physics engine of the stand-in: MJX, or the same MJCF on C MuJoCo (faster on CPU)")
     parser.add_argument("--trials", type=int, default=72, help="method 2: learning trials")
+    parser.add_argument("--eps", type=float, default=m2.Method2Config.eps,
+                        help="method 2: merge radius of the data (normalised units); sets how many data are kept")
     parser.add_argument("--vectors", type=int, default=20000, help="method 1: sensor vectors to log")
     parser.add_argument("--action-ticks", type=int, default=M.Method1Config.action_ticks,
                         help="method 1: the fixed interval, and the length of each logged run")
@@ -64,7 +66,7 @@ def parse(argv=None):
 
 
 def method2_config(args) -> m2.Method2Config:
-    cfg = m2.Method2Config(num_trials=args.trials)
+    cfg = m2.Method2Config(num_trials=args.trials, eps=args.eps)
     if args.smoke:
         cfg = cfg.replace(data_capacity=512, region_capacity=16, max_splits=4)
     return cfg.validate()

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from sensorseg_jax.params import ParamError
-from sensorseg_jax.pytree import pytree_dataclass
 from sensorseg_jax.scenes import make_scene, scene_names
 from sensorseg_jax.scenes.base import BALL_OUT, GOAL, ROBOT_OUT, RUNNING, TIMEOUT
 from sensorseg_jax.scenes.mjcf import (CAMERA_NAME, ModelIndex, MjxParams, MjxSceneParams,
@@ -333,20 +332,13 @@ def test_random_rollouts_run_on_the_mjx_scene():
 @pytest.mark.slow
 def test_make_starts_and_evaluate_run_on_the_mjx_scene():
     from sensorseg_jax.learning.evaluation import evaluate, make_starts
+    from sensorseg_jax.learning.policy import RepeatPrimitive
 
     scene = make_scene("mjx")
     params = scene.default_params()
     starts = make_starts(scene, params, 4, seed=0)
     assert np.all(np.asarray(starts.obs.visible))
 
-    @pytree_dataclass
-    class Forward:
-        def init(self, obs):
-            return ()
-
-        def act(self, carry, obs, key):
-            return jnp.int32(0), carry
-
-    summary = evaluate(scene, params.replace(trial_ticks=8), starts, Forward())
+    summary = evaluate(scene, params.replace(trial_ticks=8), starts, RepeatPrimitive(0))
     assert summary["trials"] == 4
     assert sum(summary["failures"].values()) + summary["successes"] == 4

@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 
 from sensorseg_jax.params import ParamError
-from sensorseg_jax.pytree import pytree_dataclass
 from sensorseg_jax.scenes import make_scene, scene_names
 from sensorseg_jax.scenes.base import GOAL, RUNNING
 from sensorseg_jax.scenes.mjcf import build_mjcf
@@ -204,20 +203,13 @@ def test_random_rollouts_cross_the_boundary_once_per_tick(scene):
 
 def test_make_starts_and_evaluate_run_on_it(scene):
     from sensorseg_jax.learning.evaluation import evaluate, make_starts
+    from sensorseg_jax.learning.policy import RepeatPrimitive
 
     p = scene.default_params()
     starts = make_starts(scene, p, 16, seed=0)
     assert np.all(np.asarray(starts.obs.visible))
 
-    @pytree_dataclass
-    class Forward:
-        def init(self, obs):
-            return ()
-
-        def act(self, carry, obs, key):
-            return jnp.int32(0), carry
-
-    summary = evaluate(scene, p.replace(trial_ticks=8), starts, Forward())
+    summary = evaluate(scene, p.replace(trial_ticks=8), starts, RepeatPrimitive(0))
     assert summary["trials"] == 16
     assert sum(summary["failures"].values()) + summary["successes"] == 16
     assert summary["failures"]["timeout"] >= 1

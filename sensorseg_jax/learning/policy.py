@@ -35,3 +35,13 @@ def hold_until_state_changes(carry: Hold, state, choose):
 
 def fresh_hold():
     return Hold(state=jnp.int32(-1), primitive=jnp.int32(0))
+
+
+@pytree_dataclass
+class RepeatPrimitive(Policy):
+    """One primitive every tick: a baseline, and the simplest policy to check a scene with."""
+
+    primitive: jnp.ndarray = 0
+
+    def act(self, carry, obs, key):
+        return jnp.asarray(self.primitive, jnp.int32), carry

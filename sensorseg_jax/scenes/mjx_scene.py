@@ -144,7 +144,7 @@ class MjxScene(Scene):
                      theta=_wrap(q[..., i.robot_qpos + 3]), ball_xy=q[..., i.ball_qpos:i.ball_qpos + 2])
 
     def world_at(self, robot_xy, theta, ball_xy, key=None, ball_vel=(0.0, 0.0)) -> MjxWorld:
-        """An MJX state at rest at the given pose (ball optionally moving)."""
+        """A state at rest at the given pose (ball optionally moving)."""
         i = self.index
         qpos = jnp.asarray(self._rest_qpos, jnp.float32)
         qpos = qpos.at[i.robot_qpos:i.robot_qpos + 2].set(jnp.asarray(robot_xy, jnp.float32))
@@ -156,8 +156,11 @@ class MjxScene(Scene):
         # A moving ball starts rolling: spin about the horizontal axis normal to its velocity.
         qvel = qvel.at[i.ball_dof:i.ball_dof + 2].set(vel)
         qvel = qvel.at[i.ball_dof + 3:i.ball_dof + 5].set(jnp.stack([-vel[1], vel[0]]) / radius)
-        data = compact(self._template.replace(qpos=qpos, qvel=qvel))
-        return MjxWorld(data=data, key=jax.random.PRNGKey(0) if key is None else key)
+        return MjxWorld(data=self.data_at(qpos, qvel), key=jax.random.PRNGKey(0) if key is None else key)
+
+    def data_at(self, qpos, qvel) -> mjx.Data:
+        """The engine's physics state for these positions and velocities (actuators at rest)."""
+        return compact(self._template.replace(qpos=qpos, qvel=qvel))
 
     # --- observation -----------------------------------------------------------------
     def view(self, poses: Poses, params: MjxSceneParams):

@@ -52,7 +52,7 @@ from sensorseg_jax.pytree import is_concrete, pytree_dataclass
 from sensorseg_jax.scenes import register_scene
 from sensorseg_jax.scenes.mjcf import (MjxSceneParams, ModelIndex, apply_tunables, check_baked,
                                        tunable_values, wheel_targets)
-from sensorseg_jax.scenes.mjx_scene import MjxScene, MjxWorld
+from sensorseg_jax.scenes.mjx_scene import MjxScene
 
 TUNABLE_KEYS = ("timestep", "filter_lag", "wheel_friction", "ball_friction", "ball_damping",
                 "ball_com_offset")
@@ -146,20 +146,8 @@ class MujocoCScene(MjxScene):
         self.stats = dict(calls=0, env_ticks=0, skipped=0, rollout_seconds=0.0)
 
     # --- state ----------------------------------------------------------------------
-    def world_at(self, robot_xy, theta, ball_xy, key=None, ball_vel=(0.0, 0.0)) -> MjxWorld:
-        """A state at rest at the given pose (ball optionally moving), as on MJX."""
-        i = self.index
-        qpos = jnp.asarray(self._rest_qpos, jnp.float32)
-        qpos = qpos.at[i.robot_qpos:i.robot_qpos + 2].set(jnp.asarray(robot_xy, jnp.float32))
-        qpos = qpos.at[i.robot_qpos + 3].set(jnp.asarray(theta, jnp.float32))
-        qpos = qpos.at[i.ball_qpos:i.ball_qpos + 2].set(jnp.asarray(ball_xy, jnp.float32))
-        vel = jnp.asarray(ball_vel, jnp.float32)
-        radius = 0.5 * self.params.ball_diameter
-        qvel = jnp.zeros(self.mj_model.nv, jnp.float32)
-        qvel = qvel.at[i.ball_dof:i.ball_dof + 2].set(vel)   # rolling: spin normal to the velocity
-        qvel = qvel.at[i.ball_dof + 3:i.ball_dof + 5].set(jnp.stack([-vel[1], vel[0]]) / radius)
-        data = CData(qpos=qpos, qvel=qvel, act=jnp.zeros(self.mj_model.na, jnp.float32))
-        return MjxWorld(data=data, key=jax.random.PRNGKey(0) if key is None else key)
+    def data_at(self, qpos, qvel) -> CData:
+        return CData(qpos=qpos, qvel=qvel, act=jnp.zeros(self.mj_model.na, jnp.float32))
 
     # --- step -----------------------------------------------------------------------
     def physics_tick(self, data: CData, command, params: MjxSceneParams) -> CData:
