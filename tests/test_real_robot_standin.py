@@ -43,3 +43,10 @@ def test_a_rerun_reuses_both_parts_and_a_new_seed_does_not(smoke_run):
 def test_only_the_engines_with_a_standin_are_accepted():
     with pytest.raises(SystemExit):
         rrs.parse(["--scene", "paper"])
+
+
+@pytest.mark.slow
+def test_the_default_mjx_engine_runs_end_to_end(tmp_path):
+    payload = rrs.main(["--smoke", "--out", str(tmp_path)])
+    assert payload["scene"] == "mjx" and payload["method1"]["log"]["sampled_vectors"] >= 2000
+    assert payload["method2"]["trials"] == 4 and (tmp_path / "fig8.png").exists()
