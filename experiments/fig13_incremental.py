@@ -150,9 +150,9 @@ def ball_goal_plane(scene, n1: int = 136, n3: int = 121):
     return x1, x3, jnp.asarray(x.reshape(-1, scene.obs_dim))
 
 
-def state_slice(policy: m2.Method2Policy, scene):
+def state_slice(policy: m2.Method2Policy, scene, n1: int = 136, n3: int = 121):
     """States and the greedy first primitive over the ball-goal plane, both in view."""
-    x1, x3, x = ball_goal_plane(scene)
+    x1, x3, x = ball_goal_plane(scene, n1, n3)
     n = x.shape[0]
     obs = Obs(x=x, visible=jnp.ones((n, 2), bool), side=jnp.ones((n, 2), jnp.int32))
 
