@@ -99,8 +99,8 @@ def random_rollouts(scene: Scene, params, key, num_envs: int, max_ticks, stop_fn
 def record_runs(scene: Scene, params, key, num_envs: int, num_ticks: int, keep: Callable = lambda s: s):
     """`num_envs` runs, each of one random primitive repeated `num_ticks` ticks from a fresh start.
 
-    Returns (keep(state) per tick stacked to [num_ticks + 1, num_envs], the start
-    first; the primitive of each run, i32[num_envs]). Terminal states stay put.
+    Returns (keep(start state), keep(state) after each tick stacked to [num_ticks,
+    num_envs], the primitive of each run i32[num_envs]). Terminal states stay put.
     """
     k_reset, k_act = jax.random.split(key)
     states = scene.reset_batch(k_reset, params, num_envs)
@@ -111,7 +111,7 @@ def record_runs(scene: Scene, params, key, num_envs: int, num_ticks: int, keep: 
         return s, keep(s)
 
     _, visited = jax.lax.scan(body, states, None, length=num_ticks)
-    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), keep(states), visited), prims
+    return keep(states), visited, prims
 
 
 def explore(scene: Scene, params, key, num_envs: int, num_ticks: int):
@@ -121,11 +121,10 @@ def explore(scene: Scene, params, key, num_envs: int, num_ticks: int):
     states (after each tick) flattened to [num_envs * num_ticks] (terminal ones
     included; callers skip them) and the ticks simulated.
     """
-    runs, _ = record_runs(scene, params, key, num_envs, num_ticks)
-    visited = jax.tree.map(lambda x: x[1:], runs)
+    start, visited, _ = record_runs(scene, params, key, num_envs, num_ticks)
+    ticks = jnp.sum(start.event == RUNNING) + jnp.sum(visited.event[:-1] == RUNNING)
     flat = num_ticks * num_envs  # explicit: leaves may have zero-size axes (MJX contact buffers)
-    return jax.tree.map(lambda x: x.reshape((flat,) + x.shape[2:]), visited), \
-        jnp.sum(runs.event[:-1] == RUNNING)
+    return jax.tree.map(lambda x: x.reshape((flat,) + x.shape[2:]), visited), ticks
 
 
 def record_rollout(scene: Scene, params, state: SceneState, primitive_fn, num_ticks: int, key=None):

@@ -203,6 +203,13 @@ def _add_stage(bs: BuildState, config: Method1Config, scale, x, prims, success, 
         | (bs.num_stages + 1 >= config.max_stages))
 
 
+def _added_states(before: BuildState, after: BuildState, config: Method1Config, num_primitives: int):
+    """(first slot, ellipsoids) of the stage `_add_stage` just filled; inactive if it added none."""
+    base = jnp.minimum(before.num_stages, config.max_stages - 1) * num_primitives
+    new = jax.tree.map(lambda a: jax.lax.dynamic_slice_in_dim(a, base, num_primitives), after.ells)
+    return base, new.replace(active=new.active & (after.num_stages > before.num_stages))
+
+
 def make_stage(scene: Scene, params, config: Method1Config):
     """One stage of construction from fresh random starts: (BuildState, key, cover_x) -> BuildState."""
     scale = jnp.asarray(scene.feature_scale)
@@ -265,10 +272,8 @@ def make_transition_stage(scene: Scene, params, config: Method1Config):
         slots = bs.ells.active.shape[0]
         success = data.valid & ~data.start_in & (data.goal | (data.next_slot >= 0)) & ~bs.finished
         dest = jnp.where(data.goal, slots, data.next_slot)
-        base = jnp.minimum(bs.num_stages, config.max_stages - 1) * A
         out = _add_stage(bs, config, scale, data.x, data.prim, success, dest, jnp.int32(0), cover_x)
-        new = jax.tree.map(lambda a: jax.lax.dynamic_slice_in_dim(a, base, A), out.ells)
-        new = new.replace(active=new.active & (out.num_stages > bs.num_stages))
+        base, new = _added_states(bs, out, config, A)
         local, inside = E.classify_batch(new, data.x_next)
         fresh = (data.next_slot < 0) & inside & data.next_observed
         data = data.replace(start_in=data.start_in | E.inside_any_batch(new, data.x),
@@ -312,7 +317,8 @@ def record_motion(scene: Scene, params, key, num_runs: int, num_ticks: int) -> M
     def keep(s):
         return (s.obs.x, s.obs.observed, s.event, jax.vmap(lost_code)(s.obs))
 
-    (x, observed, event, code), prim = record_runs(scene, params, key, num_runs, num_ticks, keep)
+    start, visited, prim = record_runs(scene, params, key, num_runs, num_ticks, keep)
+    x, observed, event, code = (jnp.concatenate([a[None], b]) for a, b in zip(start, visited))
     running = event == RUNNING
     scored = (event == GOAL) & jnp.concatenate([jnp.zeros_like(running[:1]), running[:-1]])
     return MotionLog(*(jnp.swapaxes(a, 0, 1) for a in (x, observed, running, scored, code)), prim=prim)
@@ -368,11 +374,9 @@ def make_log_stage(scene: Scene, config: Method1Config):
         success = start & (dist <= config.action_ticks) & ~bs.finished
         prims = jnp.broadcast_to(log.prim[:, None], owner.shape)
         flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
-        base = jnp.minimum(bs.num_stages, config.max_stages - 1) * A
         out = _add_stage(bs, config, scale, flat(log.x), flat(prims), flat(success),
                          flat(jnp.where(dest < 0, slots, dest)), jnp.int32(0), cover_x)
-        new = jax.tree.map(lambda a: jax.lax.dynamic_slice_in_dim(a, base, A), out.ells)
-        new = new.replace(active=new.active & (out.num_stages > bs.num_stages))
+        base, new = _added_states(bs, out, config, A)
         local, inside = E.classify_batch(new, flat(log.x))
         fresh = (owner < 0) & (inside & flat(log.observed & log.running)).reshape(owner.shape)
         return out, jnp.where(fresh, base + local.reshape(owner.shape), owner)
