@@ -23,6 +23,7 @@ from sensorseg_jax.scenes.mjcf import (CAMERA_NAME, ModelIndex, MjxParams, MjxSc
                                        build_model, fovy_deg, wheel_targets)
 from sensorseg_jax.scenes.paper import wheel_commands
 from sensorseg_jax.sensing.camera import project_scene
+from tests.engine_checks import check_the_harness_runs
 
 TICKS = 30
 POS_TOL, YAW_TOL = 0.015, 0.03
@@ -331,14 +332,4 @@ def test_random_rollouts_run_on_the_mjx_scene():
 
 @pytest.mark.slow
 def test_make_starts_and_evaluate_run_on_the_mjx_scene():
-    from sensorseg_jax.learning.evaluation import evaluate, make_starts
-    from sensorseg_jax.learning.policy import RepeatPrimitive
-
-    scene = make_scene("mjx")
-    params = scene.default_params()
-    starts = make_starts(scene, params, 4, seed=0)
-    assert np.all(np.asarray(starts.obs.visible))
-
-    summary = evaluate(scene, params.replace(trial_ticks=8), starts, RepeatPrimitive(0))
-    assert summary["trials"] == 4
-    assert sum(summary["failures"].values()) + summary["successes"] == 4
+    check_the_harness_runs(make_scene("mjx"), 4)

@@ -25,6 +25,7 @@ from sensorseg_jax.scenes import make_scene, scene_names
 from sensorseg_jax.scenes.base import GOAL, RUNNING
 from sensorseg_jax.scenes.mjcf import build_mjcf
 from sensorseg_jax.scenes.mujoco_c import default_threads
+from tests.engine_checks import check_the_harness_runs
 
 TICKS = 30
 ROBOT_TOL, YAW_TOL, BALL_TOL, PUSH_TOL = 0.002, 0.01, 0.02, 0.10
@@ -202,17 +203,7 @@ def test_random_rollouts_cross_the_boundary_once_per_tick(scene):
 
 
 def test_make_starts_and_evaluate_run_on_it(scene):
-    from sensorseg_jax.learning.evaluation import evaluate, make_starts
-    from sensorseg_jax.learning.policy import RepeatPrimitive
-
-    p = scene.default_params()
-    starts = make_starts(scene, p, 16, seed=0)
-    assert np.all(np.asarray(starts.obs.visible))
-
-    summary = evaluate(scene, p.replace(trial_ticks=8), starts, RepeatPrimitive(0))
-    assert summary["trials"] == 16
-    assert sum(summary["failures"].values()) + summary["successes"] == 16
-    assert summary["failures"]["timeout"] >= 1
+    assert check_the_harness_runs(scene, 16)["failures"]["timeout"] >= 1
 
 
 def test_a_goal_is_scored_and_the_state_stays_put(scene, run):
