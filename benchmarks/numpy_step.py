@@ -9,7 +9,7 @@ Model, per tick of `tick` seconds split into `substeps`:
   wheels  follow the command first-order: w <- c + (w - c) exp(-dt / motor_lag)
   robot   v = (wl + wr) / 2, omega = (wr - wl) / W, W = 2 max_speed / max_turn_rate;
           position advanced along the mid-substep heading
-  ball    moves, then its velocity is scaled by ball_decay ** (1 / substeps); if it
+  ball    moves, then its velocity is scaled by ball_decay ** (dt / ball_decay_period); if it
           touches the robot's rectangle it is put back on the surface and, when
           approaching, bounces off the moving surface with restitution e
   events  goal (ball centre crosses the top line between the posts), ball out,
@@ -45,7 +45,9 @@ class NumpyPaperStep:
         self.substeps = int(params.substeps)
         self.dt = g(params.tick) / self.substeps
         self.lag = float(np.exp(-self.dt / g(params.motor_lag)))
-        self.decay = g(params.ball_decay) ** (1.0 / self.substeps)
+        self.decay = g(params.ball_decay) ** (self.dt / g(params.ball_decay_period))
+        if params.walls:
+            raise ValueError("the NumPy reference step models the open field only (walls=False)")
         self.delay = int(np.asarray(params.image_delay_ticks))
         self.trial_ticks = int(np.asarray(params.trial_ticks))
         cam = params.camera

@@ -48,7 +48,10 @@ class SoccerParams:
     max_speed: float = 1.1              # wheel (and translation) speed limit
     max_turn_rate: float = 4.8          # rad/s with the wheels opposite at max_speed
     ball_diameter: float = 0.09
-    ball_decay: float = 0.8             # ball speed x0.8 per tick ("viscous friction")
+    ball_decay: float = 0.8             # ball speed x ball_decay per ball_decay_period ("viscous friction")
+    # Open reading (docs/readings.md, "ball friction"): the paper gives the factor 0.8 but no
+    # unit. 0.033 = per tick (a kicked ball stops within ~0.36 m), 1.0 = per second.
+    ball_decay_period: float = 0.033    # s over which the ball's speed is multiplied by ball_decay
     ball_restitution: float = 1.0       # 1: elastic bounce off the (infinitely heavy) robot
     tick: float = 0.033                 # one action primitive = one image frame
     image_delay_ticks: int = 1          # observation lags the world by this many ticks (0 or 1)
@@ -58,6 +61,11 @@ class SoccerParams:
     camera: CameraParams = CameraParams()
     substeps: int = static(2)           # integration substeps per tick (ball moves <4 cm each)
     primitive_set: str = static("pws8")  # pws8: 3x3 motor pairs without (stop, stop)
+    # Open reading (docs/readings.md, "field boundary"): False = an open field, leaving it ends
+    # the trial (ball out / robot out); True = walls on the four sides (the goal mouth open):
+    # the ball bounces off them elastically, the robot's centre is held inside, and a trial
+    # ends only by a goal or a time-out.
+    walls: bool = static(False)
 
     @property
     def wheel_base(self):
@@ -66,7 +74,8 @@ class SoccerParams:
 
     def validate(self) -> "SoccerParams":
         positive = ("field_size", "goal_width", "goal_height", "robot_width", "robot_length",
-                    "max_speed", "max_turn_rate", "ball_diameter", "tick", "motor_lag")
+                    "max_speed", "max_turn_rate", "ball_diameter", "tick", "motor_lag",
+                    "ball_decay_period")
         for name in positive:
             _check(name, getattr(self, name), lambda v: v > 0, "must be > 0")
         _check("ball_decay", self.ball_decay, lambda v: 0 <= v <= 1, "must be in [0, 1]")
@@ -91,6 +100,8 @@ class SoccerParams:
                 raise ParamError(f"max_turn_rate * tick / substeps = {turn:.3f} rad per substep must be <= 1 "
                                  f"(max_turn_rate={self.max_turn_rate}, tick={self.tick}, "
                                  f"substeps={self.substeps}): raise substeps")
+        if not isinstance(self.walls, (bool, np.bool_)):
+            raise ParamError(f"walls={self.walls!r} must be True or False")
         if self.primitive_set not in PRIMITIVE_SETS:
             raise ParamError(f"unknown primitive_set={self.primitive_set!r}; known: {PRIMITIVE_SETS}")
         cam = self.camera

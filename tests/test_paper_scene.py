@@ -113,7 +113,7 @@ def test_distance_from_rest_converges_to_the_continuous_first_order_integral():
 
 @pytest.mark.parametrize("substeps", [1, 2, 3])
 def test_free_ball_decays_by_0_8_per_tick(substeps):
-    p = P.replace(substeps=substeps)
+    p = P.replace(substeps=substeps, ball_decay_period=P.tick)
     step = jax.jit(SCENE.step)
     s = SCENE.state_at([-1.0, -1.2], -np.pi / 2, [0.0, 0.0], p, ball_vel=(1.0, 0.5))
     vel, xy = [np.asarray(s.world.ball_vel)], [np.asarray(s.world.ball_xy)]
@@ -126,6 +126,54 @@ def test_free_ball_decays_by_0_8_per_tick(substeps):
     moves = np.diff(xy, axis=0)
     np.testing.assert_allclose(moves[1:] / moves[:-1], 0.8, rtol=1e-4)   # distance per tick decays too
     np.testing.assert_allclose(moves[:, 0] * 0.5 - moves[:, 1] * 1.0, 0.0, atol=1e-7)  # in a straight line
+
+
+def test_ball_decay_period_reading_per_second():
+    """ball_decay_period = 1 s: the speed falls by 0.8 per second, not per tick."""
+    p = P.replace(ball_decay_period=1.0)
+    s = SCENE.state_at([-1.0, -1.2], -np.pi / 2, [0.0, 0.0], p, ball_vel=(0.3, 0.0))
+    for _ in range(30):
+        s = STEP(s, PRIM["spin_left"], p)
+    assert int(s.event) == RUNNING
+    np.testing.assert_allclose(float(s.world.ball_vel[0]), 0.3 * 0.8 ** (30 * P.tick), rtol=1e-4)
+    # Rolled distance: the integral of v0 * 0.8^t over 30 ticks (about 0.95 ticks' worth short of 1 s).
+    rate = -np.log(0.8)
+    expected = 0.3 * (1 - np.exp(-rate * 30 * P.tick)) / rate
+    assert abs(float(s.world.ball_xy[0]) - expected) < 0.01
+
+
+def test_walls_bounce_the_ball_and_hold_the_robot():
+    """walls=True: a ball rolling at a side wall comes back; a robot driving at one stays in;
+    neither leaves the field, so the trial runs on (no ball out, no robot out)."""
+    walled = P.replace(walls=True, ball_decay_period=1.0)
+    half = 0.5 * P.field_size
+    s = SCENE.state_at([-1.0, -1.0], -np.pi / 2, [half - 0.2, 0.0], walled, ball_vel=(2.0, 0.0))
+    xs = []
+    for _ in range(20):
+        s = STEP(s, PRIM["forward"], walled)
+        xs.append(float(s.world.ball_xy[0]))
+    assert int(s.event) == RUNNING
+    assert max(xs) <= half - 0.5 * P.ball_diameter + 1e-6
+    assert float(s.world.ball_vel[0]) < 0 and xs[-1] < xs[0]           # it came back
+    open_field = P.replace(ball_decay_period=1.0)
+    o = SCENE.state_at([-1.0, -1.0], -np.pi / 2, [half - 0.2, 0.0], open_field, ball_vel=(2.0, 0.0))
+    for _ in range(20):
+        o = STEP(o, PRIM["forward"], open_field)
+    assert int(o.event) == BALL_OUT
+    r = SCENE.state_at([0.0, -1.0], -np.pi / 2, FAR_BALL, walled)  # facing the bottom wall
+    for _ in range(60):
+        r = STEP(r, PRIM["forward"], walled)
+    assert int(r.event) == RUNNING
+    assert float(r.world.robot_xy[1]) >= -half + 0.5 * P.robot_width - 1e-6
+
+
+def test_walls_leave_the_goal_mouth_open():
+    walled = P.replace(walls=True)
+    half = 0.5 * P.field_size
+    s = SCENE.state_at([-1.0, -1.0], -np.pi / 2, [0.1, half - 0.3], walled, ball_vel=(0.0, 3.0))
+    for _ in range(10):
+        s = STEP(s, PRIM["backward"], walled)
+    assert int(s.event) == GOAL
 
 
 def test_kick_from_the_front_sends_the_ball_forward_faster_than_the_robot():

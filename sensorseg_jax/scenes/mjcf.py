@@ -133,10 +133,14 @@ class MjxSceneParams(SoccerParams):
     """SoccerParams (geometry, speeds, camera, events) plus the MJX physics."""
 
     physics: MjxParams = MjxParams()
+    walls: bool = static(False)     # the MJCF has no walls: its field is open
 
     def validate(self) -> "MjxSceneParams":
         SoccerParams.validate(self)
         self.physics.validate()
+        if self.walls:
+            raise ParamError("walls=True is not built into the MJCF scenes (mjx, mujoco_c) yet: "
+                             "their field is open; use walls=False")
         if all(map(is_concrete, (self.ball_diameter, self.physics.ball_com_offset))):
             if np.max(self.physics.ball_com_offset) >= 0.5 * np.min(self.ball_diameter):
                 raise ParamError(f"physics.ball_com_offset={self.physics.ball_com_offset} must be "
@@ -188,11 +192,11 @@ def track(params: MjxSceneParams):
 
 
 def ball_damping(params: MjxSceneParams, xp=np):
-    """Translational damping (N s/m) giving speed x ball_decay per tick for a rolling ball.
+    """Translational damping (N s/m) giving speed x ball_decay per ball_decay_period for a rolling ball.
 
     A rolling solid sphere carries 1.4 m of translational inertia (m + I / r^2).
     """
-    rate = -xp.log(params.ball_decay) / params.tick
+    rate = -xp.log(params.ball_decay) / params.ball_decay_period
     return 1.4 * params.physics.ball_mass * rate
 
 

@@ -3,7 +3,8 @@
 A PWS robot (two wheels, each forward / stop / back) pushes a ball into a goal on
 the top line of a square field. Kinematics, not physics: the wheel speeds follow
 the command with a first-order lag, the ball bounces elastically off the moving
-(infinitely heavy) robot and loses speed x0.8 per tick. The robot sees the world
+(infinitely heavy) robot and loses speed x0.8 per `ball_decay_period`; the field
+is open or walled (`walls`). The robot sees the world
 through `sensing.camera` one tick late. Field centred at the origin, goal at
 y = +field_size / 2.
 """
@@ -94,6 +95,26 @@ def collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params, cos_sin=None):
     new_xy = jnp.stack([jnp.where(touching, robot_xy[0] + awx + radius * nwx, ball_xy[0]),
                         jnp.where(touching, robot_xy[1] + awy + radius * nwy, ball_xy[1])])
     return new_xy, new_vel
+
+
+def hold_inside_walls(robot_xy, ball_xy, ball_vel, params):
+    """Walls on the four sides, the goal mouth open (`SoccerParams.walls`).
+
+    The ball bounces off a wall elastically (mirrored about the line its centre can
+    reach); inside the mouth it passes and scores. The robot's centre is held half a
+    robot width from the walls: a kinematic stand-in for a robot pressed against one.
+    """
+    half = 0.5 * params.field_size
+    lim = half - 0.5 * params.ball_diameter
+    x, y = ball_xy[0], ball_xy[1]
+    vx, vy = ball_vel[0], ball_vel[1]
+    vx = jnp.where(x > lim, -jnp.abs(vx), jnp.where(x < -lim, jnp.abs(vx), vx))
+    x = jnp.where(x > lim, 2 * lim - x, jnp.where(x < -lim, -2 * lim - x, x))
+    top = (y > lim) & (jnp.abs(x) >= 0.5 * params.goal_width)
+    vy = jnp.where(top, -jnp.abs(vy), jnp.where(y < -lim, jnp.abs(vy), vy))
+    y = jnp.where(top, 2 * lim - y, jnp.where(y < -lim, -2 * lim - y, y))
+    room = half - 0.5 * params.robot_width
+    return jnp.clip(robot_xy, -room, room), jnp.stack([x, y]), jnp.stack([vx, vy])
 
 
 def rotate_cos_sin(cos_sin, angle):
@@ -210,8 +231,10 @@ class PaperScene(Scene):
         theta = world.theta + omega * dt
         theta = jnp.where(theta > jnp.pi, theta - 2 * jnp.pi, jnp.where(theta < -jnp.pi, theta + 2 * jnp.pi, theta))
         ball_xy = world.ball_xy + world.ball_vel * dt
-        ball_vel = world.ball_vel * params.ball_decay ** (1.0 / params.substeps)
+        ball_vel = world.ball_vel * params.ball_decay ** (dt / params.ball_decay_period)
         ball_xy, ball_vel = collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params, cos_sin)
+        if params.walls:
+            robot_xy, ball_xy, ball_vel = hold_inside_walls(robot_xy, ball_xy, ball_vel, params)
         return SoccerWorld(robot_xy=robot_xy, theta=theta, wheels=jnp.stack([wl, wr]),
                            ball_xy=ball_xy, ball_vel=ball_vel), cos_sin
 
