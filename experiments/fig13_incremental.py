@@ -19,10 +19,11 @@ from experiments.common import base_parser, finish
 from sensorseg_jax.learning.evaluation import evaluate, make_starts
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.plotting.states import state_map_figure
-from sensorseg_jax.scenes import make_scene, scene_names
+from sensorseg_jax.scenes import TIMEOUT, make_scene, scene_names
 from sensorseg_jax.sensing.obs import Obs
 
 NAME = "fig13_incremental"
+FOV_DEG = 65.0  # the method 2 section: "its narrow angle of view (65 deg)"
 
 
 def add_common_args(parser, trials: int, data_capacity: int = 6144, region_capacity: int = 64,
@@ -32,17 +33,57 @@ def add_common_args(parser, trials: int, data_capacity: int = 6144, region_capac
     parser.add_argument("--eval-trials", type=int, default=eval_trials, help="trials of the final greedy policy")
     parser.add_argument("--data-capacity", type=int, default=data_capacity, help="data slots (static)")
     parser.add_argument("--region-capacity", type=int, default=region_capacity, help="state slots (static)")
-    parser.add_argument("--action-set", default="goal", choices=m2.ACTION_SETS,
-                        help="how s_d is chosen for Eq. (3) (see sensorseg_jax.methods.method2)")
+    add_method2_args(parser)
     parser.add_argument("--chunk", type=int, default=10, help="trials per jitted call (progress bar)")
     parser.add_argument("--explore-eval-trials", type=int, default=explore_eval_trials,
                         help="trials of the final policy with the learner's 10 %% random actions (0: skip)")
+    parser.add_argument("--diag-trials", type=int, default=500,
+                        help="greedy trials traced tick by tick for the time-out diagnosis (0: skip)")
     return parser
+
+
+def add_method2_args(parser):
+    """The readings of method 2 that the experiments expose (defaults: Method2Config, FOV_DEG)."""
+    d = m2.Method2Config
+    parser.add_argument("--fov", type=float, default=FOV_DEG,
+                        help="camera's horizontal visual angle in degrees: 65 is the method 2 section's "
+                             "'narrow angle of view (65 deg)'; 36 (method 1's Simulation II) is the ablation")
+    parser.add_argument("--action-set", default=d.action_set, choices=m2.ACTION_SETS,
+                        help="the actions: 'primitives' = the 8 primitives, each repeated until the state "
+                             "changes; 'goal' adds Eq. (3) with s_d = the view before a goal; 'targets' = "
+                             "Eq. (3) with s_d = another state's centroid (sensorseg_jax.methods.method2)")
+    parser.add_argument("--reward-on", default=d.reward_on, choices=m2.REWARD_ON,
+                        help="where the paper's '-0.1 otherwise' is paid: every action ('action'), only "
+                             "at a failure, ball or robot out ('failure'), or at failures and time-outs "
+                             "('failure_timeout'); a goal always pays 1")
+    parser.add_argument("--failure-value", default=d.failure_value, choices=m2.FAILURE_VALUES,
+                        help="Q target of the action that ended in a failure: -0.1 once ('once') or "
+                             "-0.1 for ever, -0.1 / (1 - gamma) ('forever')")
+    parser.add_argument("--gamma", type=float, default=d.gamma, help="discount factor of Q-learning")
+    parser.add_argument("--max-action-ticks", type=int, default=d.max_action_ticks,
+                        help="cap on one action's length in ticks (an action lasts until the state "
+                             "changes, or this many ticks); 500 = a whole trial, i.e. no cap")
+    return parser
+
+
+def scene_with_fov(name: str, fov: float, **kwargs):
+    """(scene, params) with the camera's visual angle set to `fov` degrees. The MJX and C MuJoCo
+    scenes bake the camera into their MJCF, so those are rebuilt for it."""
+    scene = make_scene(name, **kwargs)
+    params = scene.default_params()
+    params = params.replace(camera=params.camera.replace(fov_deg=float(fov)))
+    if name != "paper":
+        kwargs.pop("standin", None)
+        scene = make_scene(name, params=params, **kwargs)
+        params = scene.default_params()
+    return scene, params.validate()
 
 
 def build_config(args) -> m2.Method2Config:
     cfg = m2.Method2Config(num_trials=args.trials, action_set=args.action_set,
-                           data_capacity=args.data_capacity, region_capacity=args.region_capacity)
+                           data_capacity=args.data_capacity, region_capacity=args.region_capacity,
+                           reward_on=args.reward_on, failure_value=args.failure_value, gamma=args.gamma,
+                           max_action_ticks=args.max_action_ticks)
     if args.smoke:
         cfg = cfg.replace(data_capacity=min(args.data_capacity, 512), region_capacity=min(args.region_capacity, 16),
                           max_splits=4)
@@ -54,6 +95,7 @@ def smoke_overrides(args):
         args.trials = min(args.trials, 30)
         args.eval_trials = min(args.eval_trials, 100)
         args.explore_eval_trials = min(args.explore_eval_trials, 50)
+        args.diag_trials = min(args.diag_trials, 20)
     return args
 
 
@@ -90,11 +132,34 @@ def last20(success) -> np.ndarray:
     return c[i] - c[np.maximum(i - 20, 0)]
 
 
+def last20_rate(success) -> np.ndarray:
+    """The paper's success rate of Fig. 13 per trial: successes in the last 20 trials / 20
+    (over the trials so far, while fewer than 20)."""
+    n = np.minimum(np.arange(1, len(success) + 1), 20)
+    return last20(success) / n
+
+
+HEADLINE_WINDOW = (1000, 1110)  # trials whose success_last20 the headline averages (Fig. 13's end)
+
+
+def headline(success, window=HEADLINE_WINDOW) -> dict:
+    """Mean of success_last20 over trials (lo, hi] of the window (the run's last 110 trials
+    when it is shorter than the window's end)."""
+    n = len(success)
+    lo, hi = window
+    if hi > n:
+        lo, hi = max(n - (hi - lo), 0), n
+    rate = last20_rate(success)
+    return {"success_last20_mean": float(rate[lo:hi].mean()) if hi > lo else None, "trials": [lo + 1, hi]}
+
+
 def per_trial_payload(metrics) -> dict:
     return {
         "trials": int(len(metrics.success)),
         "success": metrics.success.astype(int).tolist(),
-        "success_last20": last20(metrics.success).tolist(),
+        "success_last20": [round(float(v), 4) for v in last20_rate(metrics.success)],
+        "success_last20_count": last20(metrics.success).tolist(),
+        "headline": headline(metrics.success),
         "num_states": metrics.num_states.tolist(),
         "num_observed_states": metrics.num_observed_states.tolist(),
         "num_data_per_trial": metrics.num_data.tolist(),
@@ -109,24 +174,32 @@ def per_trial_payload(metrics) -> dict:
     }
 
 
-def plot_learning(path: Path, metrics, title: str, change_trial: int | None = None) -> None:
+def plot_learning(path: Path, metrics, title: str, change_trial: int | None = None,
+                  greedy: float | None = None, greedy_trials: int | None = None) -> None:
+    """Fig. 13 / 15: success rate in the last 20 trials while learning (10 % random actions) and
+    the number of states; `greedy`: the final greedy policy's success, drawn at the right end."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     trials = np.arange(1, len(metrics.success) + 1)
     fig, ax = plt.subplots(figsize=(7.5, 4.0))
-    ax.plot(trials, last20(metrics.success), color="tab:blue", lw=1.0, label="successes in the last 20 trials")
+    ax.plot(trials, last20_rate(metrics.success), color="tab:blue", lw=1.0,
+            label="success rate, last 20 trials (learning, 10 % random)")
     ax.set_xlabel("trial")
-    ax.set_ylabel("successes in the last 20 trials", color="tab:blue")
-    ax.set_ylim(0, 20)
+    ax.set_ylabel("success rate in the last 20 trials", color="tab:blue")
+    ax.set_ylim(0, 1)
+    if greedy is not None:
+        ax.axhline(greedy, color="tab:green", ls=":", lw=1.5,
+                   label=f"final greedy policy: {greedy:.1%}" + (f" of {greedy_trials} trials" if greedy_trials else ""))
+    ax.legend(loc="upper left", fontsize=8)
     ax2 = ax.twinx()
     ax2.plot(trials, metrics.num_states, color="tab:red", lw=1.5, label="number of states")
     ax2.set_ylabel("number of states", color="tab:red")
     ax2.set_ylim(0, max(int(metrics.num_states.max()) + 2, 5))
     if change_trial is not None:
         ax.axvline(change_trial, color="k", ls="--", lw=1)
-        ax.text(change_trial, 19, " ball diameter x2", va="top", fontsize=8)
+        ax.text(change_trial, 0.95, " ball diameter x2", va="top", fontsize=8)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -199,12 +272,80 @@ def evaluate_policy(scene, params, learner, cfg, num_trials: int, seed: int, exp
     return out
 
 
+def trace_policy(scene, params, starts, policy, seed: int = 0):
+    """Every evaluation trial tick by tick for `trial_ticks` ticks: per tick the state, the action,
+    whether a new action was chosen, the objects in view and the event (after the tick)."""
+    ticks = int(params.trial_ticks)
+
+    def one(start, key):
+        def body(c, k):
+            s, pc = c
+            prim, pc = policy.act(pc, s.obs, k)
+            rec = (pc.state, pc.action, pc.ticks == 1, s.obs.visible, prim)
+            s = scene.step(s, prim, params)
+            return (s, pc), (*rec, s.event)
+
+        _, out = jax.lax.scan(body, (start, policy.init(start.obs)), jax.random.split(key, ticks))
+        return out
+
+    keys = jax.random.split(jax.random.PRNGKey(seed), starts.t.shape[0])
+    return [np.asarray(a) for a in jax.jit(jax.vmap(one))(starts, keys)]
+
+
+def timeout_diagnosis(scene, params, policy, num_trials: int, seed: int, top: int = 6) -> dict:
+    """Why greedy trials time out: each timed-out trial's second half (its last `trial_ticks` / 2
+    ticks) is read as a sequence of actions. 'stuck': one state throughout (the action ends by the
+    cap and is chosen again); 'two-state loop': it alternates between two states; 'wander': three or
+    more. For the loops, the commonest (state, action) pairs and how long each action lasted."""
+    if num_trials <= 0:
+        return None
+    starts = make_starts(scene, params, num_trials, seed)
+    state, action, new, visible, prim, event = trace_policy(scene, params, starts, policy, seed)
+    T = state.shape[1]
+    final = np.array([e[e != 0][0] if np.any(e != 0) else 0 for e in event])
+    timed_out = np.nonzero(final == TIMEOUT)[0]
+    kinds, loops = {"stuck": 0, "two_state_loop": 0, "wander": 0}, {}
+    names = scene.primitive_names
+    R, M = policy.target_ok.shape[0], policy.num_primitives
+
+    def action_name(a, p):
+        return names[p] if R <= a < R + M else (f"{names[p]} by Eq. (3) goal" if a == R + M else f"to state {a}")
+
+    lengths, seen_both = [], []
+    for i in timed_out:
+        half = slice(T // 2, T)
+        st, ac, nw, pr = state[i, half], action[i, half], new[i, half], prim[i, half]
+        visited = np.unique(st)
+        if visited.size == 1:
+            kinds["stuck"] += 1
+            key = (int(visited[0]), action_name(int(ac[-1]), int(pr[-1])))
+        elif visited.size == 2:
+            kinds["two_state_loop"] += 1
+            starts_at = np.nonzero(nw)[0]
+            pairs = sorted({(int(st[j]), action_name(int(ac[j]), int(pr[j]))) for j in starts_at[-4:]})
+            key = tuple(pairs)
+        else:
+            kinds["wander"] += 1
+            continue
+        loops[str(key)] = loops.get(str(key), 0) + 1
+        n_actions = int(nw.sum())
+        lengths.append((T - T // 2) / max(n_actions, 1))
+        seen_both.append(float(np.mean(np.all(visible[i, half], -1))))
+    n = max(len(timed_out), 1)
+    return {
+        "trials": int(num_trials), "timeouts": int(len(timed_out)),
+        "kinds": kinds, "kinds_share": {k: v / n for k, v in kinds.items()},
+        "ticks_per_action_in_loops": float(np.mean(lengths)) if lengths else None,
+        "share_of_loop_ticks_with_ball_and_goal_in_view": float(np.mean(seen_both)) if seen_both else None,
+        "commonest_loops": sorted(loops.items(), key=lambda kv: -kv[1])[:top],
+    }
+
+
 def main(argv=None) -> dict:
     parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110)
     args = smoke_overrides(parser.parse_args(argv))
     started = time.perf_counter()
-    scene = make_scene(args.scene)
-    params = scene.default_params()
+    scene, params = scene_with_fov(args.scene, args.fov)
     cfg = build_config(args)
     trainer = m2.make_trainer(cfg, scene, params)
     t0 = time.perf_counter()
@@ -214,13 +355,17 @@ def main(argv=None) -> dict:
     capacity = m2.check_capacity(cfg, metrics)
     ev = evaluate_policy(scene, params, learner, cfg, args.eval_trials, args.seed + 1)
     ev_x = evaluate_policy(scene, params, learner, cfg, args.explore_eval_trials, args.seed + 1, cfg.explore)
+    policy = m2.Method2Policy.from_learner(learner, scene, cfg)
+    t0 = time.perf_counter()
+    diag = timeout_diagnosis(scene, params, policy, args.diag_trials, args.seed + 1)
+    diag_wall = time.perf_counter() - t0
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     payload = per_trial_payload(metrics)
-    policy = m2.Method2Policy.from_learner(learner, scene, cfg)
     plot_learning(out / "fig13.png", metrics,
-                  f"Method 2 on the {args.scene} scene: successes in the last 20 trials and states")
+                  f"Method 2 on the {args.scene} scene ({args.fov:g} deg camera): success in the last 20 "
+                  "trials and states", greedy=ev["success_rate"], greedy_trials=ev["trials"])
     slice_info = plot_state_slice(out / "fig14.png", policy, scene,
                                   f"Method 2 states after {args.trials} trials, x2 = x4 = x5 = 0\n"
                                   "label: state id, greedy primitive (* = by Eq. (3), goal approach)")
@@ -228,11 +373,15 @@ def main(argv=None) -> dict:
         "success_rate": ev["success_rate"], "success_ci95": ev["success_ci95"], "eval": ev,
         "success_rate_with_exploration": ev_x and ev_x["success_rate"], "eval_with_exploration": ev_x,
         "goal_views_seen": float(learner.goal_count), "fig14": slice_info, "capacity": capacity,
-        "scene": args.scene, "seed": args.seed, "smoke": args.smoke, "config": cfg,
-        "train_wall_seconds": train_wall, "figures": ["fig13.png", "fig14.png"],
+        "timeout_diagnosis": diag, "fov_deg": args.fov,
+        "scene": args.scene, "seed": args.seed, "smoke": args.smoke, "config": cfg, "params": params,
+        "train_wall_seconds": train_wall, "diagnosis_wall_seconds": diag_wall,
+        "figures": ["fig13.png", "fig14.png"],
     })
     path = finish(out, payload, started)
-    print(f"method 2, {args.trials} trials on {args.scene}: {payload['learning_successes']} goals while "
+    print(f"method 2, {args.trials} trials on {args.scene} ({args.fov:g} deg): success in the last 20 trials "
+          f"{payload['headline']['success_last20_mean']:.3f} (mean over trials {payload['headline']['trials']}); "
+          f"{payload['learning_successes']} goals while "
           f"learning, {payload['final_num_states']} states ({payload['final_num_observed_states']} with ball "
           f"and goal in view), {payload['num_data']} data, {payload['search_ticks']} ticks; greedy policy "
           f"success {ev['success_rate']:.3f} over {ev['trials']} trials"

@@ -14,22 +14,23 @@ import jax
 import numpy as np
 
 from experiments.common import base_parser, finish
-from experiments.fig13_incremental import (add_common_args, build_config, evaluate_policy, last20,
-                                           per_trial_payload, plot_learning, smoke_overrides,
+from experiments.fig13_incremental import (add_common_args, build_config, evaluate_policy, last20, last20_rate,
+                                           per_trial_payload, plot_learning, scene_with_fov, smoke_overrides,
                                            train_with_progress)
 from sensorseg_jax.methods import method2 as m2
-from sensorseg_jax.scenes import make_scene
 
 NAME = "fig15_env_change"
 
 
-def recovery(success, change_trial: int, window: int) -> dict:
+def recovery(success, change_trial: int, window: int, share: float = 0.8) -> dict:
     """How the success rate moved after the change, in trailing windows of `window` trials.
 
     pre: the rate of the `window` trials before the change. After the change, r(k) is the
     rate of trials (k - window, k] after it; `dropped` when min r < pre - 2 standard errors
     (binomial, of the pre rate); recovery is the first k at or after the minimum with
-    r(k) >= pre (strict), or >= pre - 2 standard errors (within noise); None if never.
+    r(k) >= pre (strict), >= pre - 2 standard errors (within noise), or >= `share` * pre
+    (the issue's 80 % floor, `recovered_80_*`); None if never. `*_at_trial`: the trial
+    number (1-based) at which that window ends.
     """
     s = np.asarray(success, float)
     pre = float(s[max(change_trial - window, 0):change_trial].mean())
@@ -40,13 +41,18 @@ def recovery(success, change_trial: int, window: int) -> dict:
     rates = (c[ks] - c[ks - window]) / window
     out = {"window": window, "rate_before": pre, "rate_first_window_after": None, "rate_min_after": None,
            "trials_to_min": None, "dropped": False, "recovered_after_trials": None,
-           "recovered_within_noise_after_trials": None, "rate_last_window": float(s[-window:].mean()),
+           "recovered_within_noise_after_trials": None, "recovered_80_after_trials": None,
+           "recovered_80_at_trial": None, "share": share, "rate_last_window": float(s[-window:].mean()),
            "block_rates_after": [float(after[i:i + window].mean()) for i in range(0, after.size - window + 1, window)]}
     if rates.size == 0:
         return out
     i_min = int(np.argmin(rates))
     strict = np.nonzero(rates[i_min:] >= pre)[0]
     loose = np.nonzero(rates[i_min:] >= pre - 2 * se)[0]
+    part = np.nonzero(rates[i_min:] >= share * pre)[0]
+    if part.size:
+        out.update(recovered_80_after_trials=int(ks[i_min + part[0]]),
+                   recovered_80_at_trial=int(change_trial + ks[i_min + part[0]]))
     out.update(rate_first_window_after=float(rates[0]), rate_min_after=float(rates[i_min]),
                trials_to_min=int(ks[i_min]), dropped=bool(rates[i_min] < pre - 2 * se),
                recovered_after_trials=int(ks[i_min + strict[0]]) if strict.size else None,
@@ -69,8 +75,7 @@ def main(argv=None) -> dict:
     if not 0 < args.change_trial < args.trials:
         parser.error(f"--change-trial={args.change_trial} must be inside (0, --trials={args.trials})")
     started = time.perf_counter()
-    scene = make_scene(args.scene)
-    params = scene.default_params()
+    scene, params = scene_with_fov(args.scene, args.fov)
     after = params.replace(ball_diameter=2.0 * params.ball_diameter)
     cfg = build_config(args)
     trainer = m2.make_trainer(cfg, scene, params, params_after=after, change_trial=args.change_trial)
@@ -89,12 +94,18 @@ def main(argv=None) -> dict:
     payload = per_trial_payload(metrics)
     rec = recovery(metrics.success, args.change_trial, args.window)
     plot_learning(out / "fig15.png", metrics,
-                  f"Method 2, {args.scene} scene: ball diameter doubled at trial {args.change_trial}",
-                  change_trial=args.change_trial)
+                  f"Method 2, {args.scene} scene ({args.fov:g} deg camera): ball diameter doubled at trial "
+                  f"{args.change_trial}", change_trial=args.change_trial, greedy=ev["success_rate"],
+                  greedy_trials=ev["trials"])
+    l20 = last20_rate(metrics.success)
+    c = args.change_trial
+    windowed = {"success_last20_mean_before": float(l20[max(c - args.window, 0):c].mean()),
+                "success_last20_min_after": float(l20[c:].min()),
+                "success_last20_mean_last_window": float(l20[-args.window:].mean())}
     payload.update({
         "change_trial": args.change_trial,
         "ball_diameter_before": float(params.ball_diameter), "ball_diameter_after": float(after.ball_diameter),
-        "recovery": rec,
+        "recovery": rec, "success_last20_summary": windowed, "fov_deg": args.fov, "params": params,
         "num_states_at_change": int(metrics.num_states[args.change_trial - 1]),
         "success_rate": ev["success_rate"], "success_ci95": ev["success_ci95"], "eval": ev,
         "success_rate_with_exploration": ev_x and ev_x["success_rate"], "eval_with_exploration": ev_x,
@@ -109,7 +120,8 @@ def main(argv=None) -> dict:
     print(f"method 2, ball diameter x2 at trial {args.change_trial}: success rate {rec['rate_before']:.2f} over "
           f"the {args.window} trials before; after it, {args.window}-trial rates {rec['block_rates_after']}, "
           f"lowest {rec['rate_min_after']} ({'a drop' if rec['dropped'] else 'within noise'}); back to the "
-          f"pre-change rate {when(rec['recovered_after_trials'])}, within noise "
+          f"pre-change rate {when(rec['recovered_after_trials'])}, to {rec['share']:.0%} of it "
+          f"{when(rec['recovered_80_after_trials'])} (trial {rec['recovered_80_at_trial']}), within noise "
           f"{when(rec['recovered_within_noise_after_trials'])}; states {payload['num_states_at_change']} -> "
           f"{payload['final_num_states']}. Policy held at the change: {held_old['success_rate']:.3f} (old ball) / "
           f"{held_new['success_rate']:.3f} (new ball); final greedy policy {ev['success_rate']:.3f} over "

@@ -30,15 +30,15 @@ import jax
 import numpy as np
 
 from experiments.common import base_parser, finish
-from experiments.fig13_incremental import (abbreviation, ball_goal_plane, evaluate_policy, per_trial_payload,
-                                           plot_learning, plot_state_slice, train_with_progress)
+from experiments.fig13_incremental import (abbreviation, add_method2_args, ball_goal_plane, evaluate_policy,
+                                           per_trial_payload, plot_learning, plot_state_slice, scene_with_fov,
+                                           train_with_progress)
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.plotting.states import state_map_figure
 from sensorseg_jax.results import load_or_run
-from sensorseg_jax.scenes import make_scene
 
 NAME = "real_robot_standin"
 ENGINES = ("mjx", "mujoco_c")  # the scenes that have the stand-in
@@ -53,6 +53,7 @@ def parse(argv=None):
     parser.add_argument("--trials", type=int, default=72, help="method 2: learning trials")
     parser.add_argument("--eps", type=float, default=m2.Method2Config.eps,
                         help="method 2: merge radius of the data (normalised units); sets how many data are kept")
+    add_method2_args(parser)
     parser.add_argument("--vectors", type=int, default=20000, help="method 1: sensor vectors to log")
     parser.add_argument("--action-ticks", type=int, default=M.Method1Config.action_ticks,
                         help="method 1: the fixed interval, and the length of each logged run")
@@ -66,7 +67,9 @@ def parse(argv=None):
 
 
 def method2_config(args) -> m2.Method2Config:
-    cfg = m2.Method2Config(num_trials=args.trials, eps=args.eps)
+    cfg = m2.Method2Config(num_trials=args.trials, eps=args.eps, action_set=args.action_set,
+                           reward_on=args.reward_on, failure_value=args.failure_value, gamma=args.gamma,
+                           max_action_ticks=args.max_action_ticks)
     if args.smoke:
         cfg = cfg.replace(data_capacity=512, region_capacity=16, max_splits=4)
     return cfg.validate()
@@ -81,7 +84,8 @@ def run_method2(scene, params, cfg: m2.Method2Config, args, out: Path) -> dict:
     evaluation = evaluate_policy(scene, params, learner, cfg, args.eval_trials, args.seed + 1)
     policy = m2.Method2Policy.from_learner(learner, scene, cfg)
     plot_learning(out / "method2_learning.png", metrics,
-                  f"Method 2 on the {args.scene} stand-in: successes in the last 20 trials and states")
+                  f"Method 2 on the {args.scene} stand-in ({args.fov:g} deg camera): success in the last 20 "
+                  "trials and states", greedy=evaluation["success_rate"], greedy_trials=evaluation["trials"])
     slice_info = plot_state_slice(out / "fig18.png", policy, scene,
                                   f"Method 2 on the {args.scene} stand-in after {args.trials} trials, "
                                   "x2 = x4 = x5 = 0\nlabel: state id, greedy primitive (* = by Eq. (3))")
@@ -128,8 +132,9 @@ def main(argv=None) -> dict:
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    scene = make_scene(args.scene, standin=True)
-    params = scene.default_params().validate()
+    # The camera: the paper states no separate angle for its real robot; the method 2 section's
+    # "narrow angle of view (65 deg)" describes the robot of both experiments, so 65 (--fov).
+    scene, params = scene_with_fov(args.scene, args.fov, standin=True)
     cfg2 = method2_config(args)
     cfg1 = M.Method1Config(action_ticks=args.action_ticks)
     common = {"scene": args.scene, "params": params, "seed": args.seed, "eval_trials": args.eval_trials}
@@ -138,6 +143,7 @@ def main(argv=None) -> dict:
     part1 = load_or_run(out / "parts" / "method1.json", {**common, "method1": cfg1, "vectors": args.vectors},
                         lambda: run_method1(scene, params, cfg1, args, out), args.fresh)
     payload = {"method2": part2, "method1": part1, "paper": PAPER, "scene": args.scene, "standin": True,
+               "fov_deg": args.fov,
                "params": params, "seed": args.seed, "smoke": args.smoke,
                "figures": ["fig18.png", "method2_learning.png", "fig8.png"]}
     path = finish(out, payload, started)

@@ -288,7 +288,64 @@ def test_experiment_smoke(tmp_path, name, extra):
         assert key in res, key
     n = res["trials"]
     assert len(res["success_last20"]) == n and len(res["num_states"]) == n
-    assert all(0 <= s <= 20 for s in res["success_last20"])
+    assert all(0.0 <= s <= 1.0 for s in res["success_last20"])
+    # success_last20 is the paper's measure: successes in the last 20 trials (fewer at the start).
+    wins = np.asarray(res["success"])
+    k = min(n, 20)
+    assert res["success_last20"][-1] == pytest.approx(wins[-k:].sum() / k, abs=1e-4)
+    assert res["success_last20_count"][-1] == wins[-20:].sum()
+    assert res["headline"]["success_last20_mean"] == pytest.approx(np.mean(res["success_last20"][-n:]), abs=1e-3)
     assert 0.0 <= res["success_rate"] <= 1.0
+    assert res["fov_deg"] == 65.0 and res["params"]["camera"]["fov_deg"] == 65.0
+    assert res["total_wall_seconds"] > 0
     for png in res["figures"]:
         assert (out / png).stat().st_size > 1000
+
+
+# --- the readings: reward and camera -------------------------------------------------------------
+
+def test_reward_readings_switch_as_documented():
+    from sensorseg_jax.scenes.base import BALL_OUT, GOAL, ROBOT_OUT, TIMEOUT
+    v = -0.5  # max Q of the state a time-out leaves the robot in
+    def target(event, **kw):
+        cfg = m2.Method2Config(gamma=0.9, **kw).validate()
+        return float(m2.terminal_target(cfg, jnp.int32(event), jnp.float32(v))), float(m2.step_reward(cfg))
+
+    # "action" (-0.1 per action) with a failure worth -0.1 for ever, -0.1 / (1 - gamma) = -1.
+    assert target(GOAL) == (1.0, pytest.approx(-0.1))
+    assert target(BALL_OUT)[0] == pytest.approx(-1.0) and target(ROBOT_OUT)[0] == pytest.approx(-1.0)
+    assert target(TIMEOUT)[0] == pytest.approx(-0.1 + 0.9 * v)     # a time-out only truncates
+    assert target(BALL_OUT, failure_value="once")[0] == pytest.approx(-0.1)
+    # "failure": no reward per action, -0.1 once at a ball or robot out; a time-out bootstraps on 0.
+    assert target(TIMEOUT, reward_on="failure", failure_value="once") == (pytest.approx(0.9 * v), 0.0)
+    assert target(ROBOT_OUT, reward_on="failure", failure_value="once")[0] == pytest.approx(-0.1)
+    assert target(GOAL, reward_on="failure")[0] == 1.0
+    # "failure_timeout": a time-out is a failure too.
+    assert target(TIMEOUT, reward_on="failure_timeout", failure_value="once") == (pytest.approx(-0.1), 0.0)
+    with pytest.raises(Exception):
+        m2.Method2Config(reward_on="sometimes").validate()
+    with pytest.raises(Exception):
+        m2.Method2Config(failure_value="twice").validate()
+
+
+def test_the_experiments_camera_is_the_method2_sections_65_degrees_with_36_as_ablation():
+    from experiments import fig13_incremental as f13
+    from experiments.common import base_parser
+    parser = f13.add_common_args(base_parser("fig13_incremental", ""), trials=10)
+    assert parser.parse_args([]).fov == 65.0 and parser.parse_args(["--fov", "36"]).fov == 36.0
+    wide, narrow = (f13.scene_with_fov("paper", f)[1] for f in (65.0, 36.0))
+    assert wide.camera.fov_deg == 65.0 and narrow.camera.fov_deg == 36.0
+    assert float(wide.camera.focal_px) == pytest.approx(256.0 / np.tan(np.deg2rad(32.5)), rel=1e-5)
+    # A ball 25 deg off the heading, 1 m ahead: in view at 65 deg, out of view at 36 deg.
+    scene = make_scene("paper")
+    key = jax.random.PRNGKey(0)
+    seen = []
+    for params in (wide, narrow):
+        st = scene.reset(key, params)
+        a = np.pi / 2 + np.deg2rad(25.0)   # robot at the centre facing the goal, ball 25 deg to its left
+        w = st.world.replace(robot_xy=jnp.zeros(2), theta=jnp.float32(np.pi / 2), wheels=jnp.zeros(2),
+                             ball_xy=jnp.array([np.cos(a), np.sin(a)], jnp.float32), ball_vel=jnp.zeros(2))
+        st = scene.step(st.replace(world=w), 0, params)
+        st = scene.step(st, 0, params)   # one tick of image delay
+        seen.append(bool(st.obs.visible[0]))
+    assert seen == [True, False]

@@ -64,6 +64,8 @@ from sensorseg_jax.sensing.obs import Obs
 
 ON_FULL = ("evict", "error")
 ACTION_SETS = ("targets", "primitives", "goal")
+REWARD_ON = ("action", "failure", "failure_timeout")
+FAILURE_VALUES = ("forever", "once")
 
 
 class CapacityError(RuntimeError):
@@ -82,7 +84,9 @@ class Method2Config:
     gamma: float = 0.99           # discount (0.9 made wandering and failing cost the same)
     explore: float = 0.1          # random action 10 % of the time
     reward_goal: float = 1.0
-    reward_step: float = -0.1     # every other action
+    reward_step: float = -0.1     # the paper's "-0.1 otherwise"; where it is paid: `reward_on`
+    reward_on: str = static("action")  # "action" | "failure" | "failure_timeout" (module docstring)
+    failure_value: str = static("forever")  # "forever": -0.1 / (1 - gamma); "once": -0.1
     max_action_ticks: int = 60    # an action that has not left its state by then ends (~2 s)
     replan: bool = True           # Eq. (3) every tick; False: once per action, then repeated
     data_capacity: int = static(6144)
@@ -97,6 +101,10 @@ class Method2Config:
     def validate(self) -> "Method2Config":
         if self.action_set not in ACTION_SETS:
             raise ParamError(f"action_set={self.action_set!r} must be one of {ACTION_SETS}")
+        if self.reward_on not in REWARD_ON:
+            raise ParamError(f"reward_on={self.reward_on!r} must be one of {REWARD_ON}")
+        if self.failure_value not in FAILURE_VALUES:
+            raise ParamError(f"failure_value={self.failure_value!r} must be one of {FAILURE_VALUES}")
         if self.on_full not in ON_FULL:
             raise ParamError(f"on_full={self.on_full!r} must be one of {ON_FULL}")
         for name in ("data_capacity", "region_capacity", "num_trials", "max_splits", "kmeans_iters"):
@@ -275,6 +283,28 @@ def init_learner(config: Method2Config, dim: int, num_primitives: int) -> Learne
                    refused_at=jnp.zeros((R, M)))
 
 
+def step_reward(cfg: Method2Config):
+    """Reward of an action that did not end the trial: -0.1 under reward_on="action", else 0."""
+    return cfg.reward_step if cfg.reward_on == "action" else 0.0
+
+
+def failure_target(cfg: Method2Config):
+    """Target of the action that ended a trial in a failure: -0.1 once, or -0.1 for ever."""
+    if cfg.failure_value == "forever":
+        return cfg.reward_step / (1.0 - cfg.gamma)
+    return cfg.reward_step
+
+
+def terminal_target(cfg: Method2Config, event, next_value):
+    """Q target of the action during which the trial ended with `event` (module docstring):
+    a goal 1; a time-out bootstraps on `next_value` (the trial is only truncated) unless
+    reward_on="failure_timeout", which counts it as a failure; a ball or robot out is a failure."""
+    timeout = event == TIMEOUT
+    truncated = timeout & (cfg.reward_on != "failure_timeout")
+    target = jnp.where(truncated, step_reward(cfg) + cfg.gamma * next_value, failure_target(cfg))
+    return jnp.where(event == GOAL, cfg.reward_goal, target)
+
+
 def _q_update(Q, r, a, target, alpha, when):
     new = (1 - alpha) * Q[r, a] + alpha * target
     return Q.at[r, a].set(jnp.where(when, new, Q[r, a]))
@@ -335,7 +365,7 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             changed = first | (r != cur_r) | (a_ticks >= cfg.max_action_ticks)
             mask = mask_at(L, r, z, st.obs)
             finish = changed & ~first
-            Q = _q_update(L.Q, cur_r, cur_a, cfg.reward_step + cfg.gamma * masked_max(L.Q[r], mask),
+            Q = _q_update(L.Q, cur_r, cur_a, step_reward(cfg) + cfg.gamma * masked_max(L.Q[r], mask),
                           cfg.alpha, finish)
             data = lm.label_outcome(L.data, L.action_id, 0.0, finish)
             act_id = L.action_id + finish
@@ -357,10 +387,7 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             def terminal(Q):
                 r2 = lm.classify(data, z2)
                 mask2 = mask_at(L, r2, z2, nst.obs)
-                # A time-out only truncates the trial (bootstrap); a failure is worth "-0.1 for ever".
-                boot = jnp.where(nst.event == TIMEOUT, cfg.gamma * masked_max(Q[r2], mask2),
-                                 cfg.gamma * cfg.reward_step / (1.0 - cfg.gamma))
-                target = jnp.where(goal, cfg.reward_goal, cfg.reward_step + boot)
+                target = terminal_target(cfg, nst.event, masked_max(Q[r2], mask2))
                 return _q_update(Q, cur_r, cur_a, target, cfg.alpha, True)
 
             Q = jax.lax.cond(done, terminal, lambda Q: Q, Q)

@@ -1,0 +1,99 @@
+"""Method 2's open readings, settled by measurement: the camera, the reward, the action set, the cap.
+
+    python -m experiments.method2_readings [--trials 600] [--eval-trials 1000] [--only NAME ...]
+
+Each variant is fig13's learner with one or two readings changed from a base (the
+flags of `experiments.fig13_incremental`); per variant: the paper's measure (successes
+in the last 20 trials while learning, mean over the last 110 trials), the greedy success
+over --eval-trials starts with the failure counts, the states, and the time-out
+diagnosis (`fig13_incremental.timeout_diagnosis`). Variants already in OUT/results.json
+with the same settings are kept (--fresh recomputes).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from experiments import fig13_incremental as f13
+from experiments.common import base_parser, finish
+from sensorseg_jax.methods import method2 as m2
+
+NAME = "method2_readings"
+
+# name -> flags of fig13_incremental (on top of its defaults)
+VARIANTS = {
+    "fov36": ["--fov", "36"],
+    "base": [],
+    "reward_failure": ["--reward-on", "failure", "--failure-value", "once"],
+    "reward_failure_timeout": ["--reward-on", "failure_timeout", "--failure-value", "once"],
+    "reward_action_once": ["--failure-value", "once"],
+    "gamma0.9": ["--gamma", "0.9"],
+    "primitives": ["--action-set", "primitives"],
+    "targets": ["--action-set", "targets"],
+    "cap30": ["--max-action-ticks", "30"],
+    "cap500": ["--max-action-ticks", "500"],
+}
+
+
+def run_variant(flags, trials: int, eval_trials: int, diag_trials: int, seed: int) -> dict:
+    parser = f13.add_common_args(base_parser("fig13_incremental", ""), trials=trials)
+    args = parser.parse_args(flags + ["--trials", str(trials), "--seed", str(seed)])
+    scene, params = f13.scene_with_fov(args.scene, args.fov)
+    cfg = f13.build_config(args)
+    t0 = time.perf_counter()
+    learner, metrics, _ = f13.train_with_progress(m2.make_trainer(cfg, scene, params), jax.random.PRNGKey(seed),
+                                                  trials, args.chunk, " ".join(flags) or "base")
+    train_wall = time.perf_counter() - t0
+    ev = f13.evaluate_policy(scene, params, learner, cfg, eval_trials, seed + 1)
+    policy = m2.Method2Policy.from_learner(learner, scene, cfg)
+    diag = f13.timeout_diagnosis(scene, params, policy, diag_trials, seed + 1)
+    l20 = f13.last20(metrics.success) / 20.0
+    tail = min(110, trials)
+    return {"flags": flags, "trials": trials, "seed": seed,
+            "success_last20_tail_mean": float(l20[-tail:].mean()), "tail_trials": tail,
+            "success_last20_max": float(l20.max()), "learning_success": float(metrics.success.mean()),
+            "success_rate": ev["success_rate"], "eval": ev, "timeout_diagnosis": diag,
+            "final_num_states": int(metrics.num_states[-1]), "num_data": int(metrics.num_data[-1]),
+            "train_wall_seconds": train_wall, "wall_seconds": time.perf_counter() - t0}
+
+
+def main(argv=None) -> dict:
+    parser = base_parser(NAME, __doc__.splitlines()[0])
+    parser.add_argument("--trials", type=int, default=600, help="learning trials per variant")
+    parser.add_argument("--eval-trials", type=int, default=1000, help="greedy evaluation trials per variant")
+    parser.add_argument("--diag-trials", type=int, default=300, help="traced greedy trials for the time-out diagnosis")
+    parser.add_argument("--only", nargs="*", default=None, help=f"variants to run, of {list(VARIANTS)}")
+    parser.add_argument("--fresh", action="store_true", help="recompute variants already in results.json")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.trials, args.eval_trials, args.diag_trials = 20, 50, 20
+    started = time.perf_counter()
+    out = Path(args.out)
+    path = out / "results.json"
+    done = json.loads(path.read_text()).get("variants", {}) if path.exists() else {}
+    names = args.only or list(VARIANTS)
+    for name in names:
+        flags = VARIANTS[name]
+        prev = done.get(name)
+        if (not args.fresh and prev and prev["flags"] == flags and prev["trials"] == args.trials
+                and prev["seed"] == args.seed and prev["eval"]["trials"] == args.eval_trials):
+            continue
+        done[name] = run_variant(flags, args.trials, args.eval_trials, args.diag_trials, args.seed)
+        r = done[name]
+        print(f"{name}: last20 tail {r['success_last20_tail_mean']:.3f}, greedy {r['success_rate']:.3f} "
+              f"{r['eval']['failures']}, states {r['final_num_states']}, diag "
+              f"{r['timeout_diagnosis'] and r['timeout_diagnosis']['kinds']}", flush=True)
+        finish(out, {"variants": done, "smoke": args.smoke}, started)
+    for name, r in done.items():
+        print(f"{name:24s} last20 {r['success_last20_tail_mean']:.3f} greedy {r['success_rate']:.3f} "
+              f"states {r['final_num_states']:3d}")
+    return {"variants": done}
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()
