@@ -3,6 +3,28 @@
 Starts are drawn once from a seed (`make_starts`), so every method is measured on
 the same trials. All trials run at once: a `while_loop` over ticks, `vmap` over
 trials, until every trial has ended (goal, ball out, robot out, time-out).
+
+Failure taxonomy (`evaluate`, `summarize(final, recent)`): besides the event counts,
+each time-out is sorted by the primitives its trial chose in its last W = 64 ticks
+(`RECENT_WINDOW`; a trial shorter than W uses all its ticks), which the harness keeps
+in a ring buffer of int8 per trial (`run_trials(..., record=True)`). Engine-agnostic:
+only the primitives are looked at, never the world. With `distinct` the number of
+different primitives in the window and `switches` the number of ticks whose
+primitive differs from the tick before (both within the window):
+
+    timeout_stuck  distinct == 1: one primitive held through the whole window
+    timeout_loop   2 <= distinct <= LOOP_MAX_DISTINCT (3) and switches >= LOOP_MIN_SWITCHES (4):
+                   the policy keeps switching among two or three primitives (e.g. spin_left /
+                   spin_right between two goal cells with the ball lost)
+    timeout_other  every other time-out (many primitives, or few switches: slow wandering)
+
+These three partition `timeout`. `failures` keeps exactly the event counts (ball_out,
+robot_out, timeout: with `successes` they sum to `trials`); `taxonomy` holds them again
+next to `goal` and the three time-out kinds (and `None` for those three when the run
+kept no record, e.g. `summarize(final)` alone).
+
+Policies see `obs` by default; a policy with the class attribute `sees_state = True`
+(an oracle) gets the whole `SceneState` in `init` and `act` instead.
 """
 from __future__ import annotations
 
@@ -34,37 +56,91 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def run_trials(scene: Scene, params, starts: SceneState, policy, seed: int = 0):
-    """Run `policy` from each start until every trial has ended. Jitted; returns final states."""
+RECENT_WINDOW = 64        # ticks of primitives kept per trial for the taxonomy
+LOOP_MAX_DISTINCT = 3     # a loop switches among at most this many primitives ...
+LOOP_MIN_SWITCHES = 4     # ... at least this many times within the window
+
+
+def policy_input(policy, state: SceneState):
+    """What `policy` sees: the observation, or the whole state for a `sees_state` policy."""
+    return state if getattr(policy, "sees_state", False) else state.obs
+
+
+def run_trials(scene: Scene, params, starts: SceneState, policy, seed: int = 0, record: bool = False):
+    """Run `policy` from each start until every trial has ended. Jitted; returns final states.
+
+    record=True also returns the last `RECENT_WINDOW` primitives of each trial, int8[n, W],
+    slot t % W holding the primitive chosen at tick t (for `summarize`). The record is a
+    side output only: the final states are the same either way.
+    """
     def run(starts, policy, key):
-        carry0 = jax.vmap(policy.init)(starts.obs)
+        carry0 = jax.vmap(policy.init)(policy_input(policy, starts))
         n = starts.t.shape[0]
+        recent0 = jnp.zeros((n, RECENT_WINDOW) if record else (n, 0), jnp.int8)
 
         def cond(c):
-            s, _, _, _ = c
+            s = c[0]
             return jnp.any(s.event == RUNNING)
 
         def body(c):
-            s, pc, k, i = c
+            s, pc, k, i, recent = c
             k, sub = jax.random.split(k)
             keys = jax.random.split(sub, n)
-            prims, pc = jax.vmap(policy.act)(pc, s.obs, keys)
+            prims, pc = jax.vmap(policy.act)(pc, policy_input(policy, s), keys)
+            if record:  # running trials write their primitive at slot t % W
+                slot = jnp.where(s.event == RUNNING, s.t % RECENT_WINDOW, RECENT_WINDOW)
+                recent = recent.at[jnp.arange(n), slot].set(prims.astype(jnp.int8), mode="drop")
             s = jax.vmap(lambda st, a: scene.step(st, a, params))(s, prims)
-            return s, pc, k, i + 1
+            return s, pc, k, i + 1, recent
 
-        final, _, _, _ = jax.lax.while_loop(cond, body, (starts, carry0, key, jnp.int32(0)))
-        return final
+        final, _, _, _, recent = jax.lax.while_loop(cond, body, (starts, carry0, key, jnp.int32(0), recent0))
+        return (final, recent) if record else final
 
     return jax.jit(run)(starts, policy, jax.random.PRNGKey(seed))
 
 
-def summarize(final: SceneState) -> dict:
-    """Success rate with its 95% interval, mean ticks to goal, and failure counts."""
+def window_stats(recent, ticks):
+    """(distinct, switches) of each trial's last min(t, W) primitives, in time order."""
+    recent = np.asarray(recent)
+    ticks = np.asarray(ticks)
+    n, w = recent.shape
+    length = np.minimum(ticks, w)                              # primitives recorded in the window
+    age = np.arange(w)[None, :]                                # 0 = oldest slot of the window
+    slot = (ticks[:, None] - length[:, None] + age) % w
+    seq = np.take_along_axis(recent, slot, axis=1).astype(np.int16)
+    valid = age < length[:, None]
+    seq = np.where(valid, seq, -1)
+    switches = np.sum((seq[:, 1:] != seq[:, :-1]) & valid[:, 1:], axis=1)
+    distinct = np.array([np.unique(row[row >= 0]).size for row in seq], np.int64) if n else np.zeros(0, np.int64)
+    return distinct, switches
+
+
+def timeout_kinds(recent, ticks, timed_out):
+    """Masks (stuck, loop, other) over the trials; all False where not `timed_out`."""
+    distinct, switches = window_stats(recent, ticks)
+    timed_out = np.asarray(timed_out, bool)
+    stuck = timed_out & (distinct == 1)
+    loop = timed_out & (distinct >= 2) & (distinct <= LOOP_MAX_DISTINCT) & (switches >= LOOP_MIN_SWITCHES)
+    return stuck, loop, timed_out & ~stuck & ~loop
+
+
+def summarize(final: SceneState, recent=None) -> dict:
+    """Success rate with its 95% interval, mean ticks to goal, failure counts and taxonomy.
+
+    `recent`: the record of `run_trials(..., record=True)`; without it the three time-out
+    kinds of the taxonomy are None.
+    """
     events = np.asarray(final.event)
     ticks = np.asarray(final.t)
     n = int(events.size)
     goals = events == GOAL
     k = int(goals.sum())
+    taxonomy = {"goal": k, **{EVENT_NAMES[e]: int((events == e).sum()) for e in (BALL_OUT, ROBOT_OUT, TIMEOUT)}}
+    if recent is None:
+        taxonomy.update(timeout_stuck=None, timeout_loop=None, timeout_other=None)
+    else:
+        stuck, loop, other = timeout_kinds(recent, ticks, events == TIMEOUT)
+        taxonomy.update(timeout_stuck=int(stuck.sum()), timeout_loop=int(loop.sum()), timeout_other=int(other.sum()))
     return {
         "trials": n,
         "successes": k,
@@ -72,24 +148,25 @@ def summarize(final: SceneState) -> dict:
         "success_ci95": list(wilson_interval(k, n)),
         "mean_ticks_to_goal": float(ticks[goals].mean()) if k else None,
         "failures": {EVENT_NAMES[e]: int((events == e).sum()) for e in (BALL_OUT, ROBOT_OUT, TIMEOUT)},
+        "taxonomy": taxonomy,
         "eval_ticks": int(ticks.sum()),
     }
 
 
 def evaluate(scene: Scene, params, starts: SceneState, policy, seed: int = 0) -> dict:
-    return summarize(run_trials(scene, params, starts, policy, seed))
+    return summarize(*run_trials(scene, params, starts, policy, seed, record=True))
 
 
 def trace_trial(scene: Scene, params, start: SceneState, policy, num_ticks: int, seed: int = 0):
     """One trial tick by tick (for pictures): the states [num_ticks + 1] and primitives [num_ticks]."""
     def body(carry, key):
         s, pc = carry
-        prim, pc = policy.act(pc, s.obs, key)
+        prim, pc = policy.act(pc, policy_input(policy, s), key)
         s = scene.step(s, prim, params)
         return (s, pc), (s, prim)
 
     def run(start, policy, key):
-        _, (states, prims) = jax.lax.scan(body, (start, policy.init(start.obs)), jax.random.split(key, num_ticks))
+        _, (states, prims) = jax.lax.scan(body, (start, policy.init(policy_input(policy, start))), jax.random.split(key, num_ticks))
         return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), start, states), prims
 
     return jax.jit(run)(start, policy, jax.random.PRNGKey(seed))
