@@ -5,6 +5,11 @@ methods -> experiments. A lower layer never imports a higher one.
 """
 __version__ = "0.1.0"
 
+# Before anything imports mujoco: MUJOCO_GL=osmesa without libOSMesa must not break `import mujoco`.
+from sensorseg_jax import _gl_env  # noqa: E402
+
+_gl_env.guard()
+
 # brax.envs.get_environment("sensorseg_soccer") after `import sensorseg_jax`, without
 # importing brax here (the env registers itself when brax.envs is imported).
 from sensorseg_jax.envs import install_brax_registration as _install_brax_registration  # noqa: E402

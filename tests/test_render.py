@@ -32,13 +32,13 @@ PARAMS = MjxSceneParams()
 
 @pytest.fixture(scope="module")
 def rig():
-    from sensorseg_jax.sensing.render import CameraRenderer
+    from sensorseg_jax.sensing.render import CameraRenderer, gl_unavailable
 
+    reason = gl_unavailable()
+    if reason is not None:
+        pytest.skip(f"no offscreen GL (install libosmesa6): {reason}")
     model = build_model(PARAMS)
-    try:
-        renderer = CameraRenderer(model, CAMERA_NAME, 512, 480, (ROBOT_GROUP, COLLISION_GROUP))
-    except (RuntimeError, ImportError) as err:
-        pytest.skip(f"no offscreen GL (install libosmesa6): {err}")
+    renderer = CameraRenderer(model, CAMERA_NAME, 512, 480, (ROBOT_GROUP, COLLISION_GROUP))
     yield model, mujoco.MjData(model), ModelIndex.of(model), renderer
     renderer.close()
 
@@ -155,3 +155,52 @@ def test_pixel_features_are_zero_without_colours():
 
     x, visible = pixel_features(np.full((480, 512, 3), (40, 120, 40), np.uint8))
     assert not visible.any() and np.all(x == 0)
+
+
+# Run in a fresh interpreter whose ctypes cannot load libOSMesa (whether or not it is installed):
+# the probe must say so without importing PyOpenGL, and the camera tests must skip, not error.
+_NO_OSMESA = """
+import ctypes, os, sys
+_cdll = ctypes.CDLL
+class _NoOSMesa(_cdll):
+    def __init__(self, name, *args, **kwargs):
+        if name and "OSMesa" in str(name):
+            raise OSError(f"{name}: cannot open shared object file (hidden by the test)")
+        super().__init__(name, *args, **kwargs)
+ctypes.CDLL = _NoOSMesa
+"""
+
+
+def test_without_osmesa_the_probe_fails_cleanly_and_the_camera_tests_skip(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa"}
+    probe = _NO_OSMESA + """
+from sensorseg_jax.sensing import render
+reason = render.gl_unavailable()
+assert reason is not None and "libOSMesa" in reason and "libosmesa6" in reason, reason
+assert not any(m == "OpenGL" or m.startswith("OpenGL.") for m in sys.modules), "PyOpenGL was imported"
+try:
+    render._gl_context(8, 8)
+except RuntimeError as err:
+    print("RuntimeError:", err)
+else:
+    raise AssertionError("a context without OSMesa")
+"""
+    run = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert "RuntimeError: offscreen rendering is unavailable" in run.stdout
+
+    suite = _NO_OSMESA + f"""
+import pytest
+sys.exit(pytest.main(["-q", "-rs", "-p", "no:cacheprovider", {__file__!r},
+                      "-k", "not without_osmesa"]))
+"""
+    run = subprocess.run([sys.executable, "-c", suite], env=env, capture_output=True, text=True,
+                         timeout=300, cwd=tmp_path)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "2 skipped" in run.stdout and "error" not in run.stdout.lower(), run.stdout
+    assert "no offscreen GL (install libosmesa6)" in run.stdout, run.stdout

@@ -17,32 +17,65 @@ the scenes (the caller says which geom groups to hide, e.g. the robot's own body
 """
 from __future__ import annotations
 
+import functools
 import os
 
-os.environ.setdefault("MUJOCO_GL", "osmesa")  # effective only if mujoco is not imported yet
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+from sensorseg_jax import _gl_env
 
 MIN_BALL_PIXELS = 4    # fewer red pixels than this: the ball is not seen
 MIN_GOAL_PIXELS = 2
 
 
-def _gl_context(width: int, height: int):
-    """An offscreen GL context: MUJOCO_GL picks egl; anything else gets OSMesa (headless CPU)."""
-    backend = os.environ.get("MUJOCO_GL", "osmesa").lower()
+def _backend() -> str:
+    backend = _gl_env.requested or os.environ.get("MUJOCO_GL", "osmesa").strip().lower()
+    return backend if backend in ("egl", "glfw") else "osmesa"
+
+
+def _context_class(backend: str):
     if backend == "egl":
         from mujoco.egl import GLContext
     elif backend == "glfw":
         from mujoco.glfw import GLContext
     else:
         os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+        from mujoco.osmesa import GLContext
+    return GLContext
+
+
+@functools.lru_cache(maxsize=None)
+def gl_unavailable(backend: str | None = None) -> str | None:
+    """Why no offscreen GL context can be made for `backend` (default: MUJOCO_GL), or None.
+
+    Probed once per backend. The backend's shared library is loaded with ctypes before
+    PyOpenGL is imported: without libOSMesa, PyOpenGL's import fails half way (an
+    AttributeError on `glGetError`) and leaves broken modules behind, so it is not tried
+    (see `sensorseg_jax._gl_env`). Then a 1 x 1 context is made and freed.
+    """
+    backend = _backend() if backend is None else backend
+    reason = _gl_env.backend_error(backend)
+    if reason is not None:
+        return reason
+    try:
+        context = _context_class(backend)(1, 1)
         try:
-            from mujoco.osmesa import GLContext
-        except ImportError as err:  # PyOpenGL or libOSMesa missing
-            raise RuntimeError("offscreen rendering needs OSMesa: apt-get install libosmesa6 "
-                               f"(and PyOpenGL); import failed with: {err}") from err
-    return GLContext(width, height)
+            context.make_current()
+        finally:
+            context.free()
+    except Exception as err:  # noqa: BLE001  (any failure means: no usable context)
+        return f"MUJOCO_GL={backend}: no offscreen GL context ({type(err).__name__}: {err})"
+    return None
+
+
+def _gl_context(width: int, height: int):
+    """An offscreen GL context: MUJOCO_GL picks egl (or glfw); anything else gets OSMesa."""
+    backend = _backend()
+    reason = gl_unavailable(backend)
+    if reason is not None:
+        raise RuntimeError(f"offscreen rendering is unavailable: {reason}")
+    return _context_class(backend)(width, height)
 
 
 class CameraRenderer:
@@ -173,5 +206,5 @@ def pixel_features(rgb: np.ndarray):
     return x, np.array([ball_vis, goal_vis])
 
 
-__all__ = ["CameraRenderer", "colour_masks", "fit_circle", "ball_from_mask", "goal_from_mask",
+__all__ = ["CameraRenderer", "gl_unavailable", "colour_masks", "fit_circle", "ball_from_mask", "goal_from_mask",
            "pixel_features", "MIN_BALL_PIXELS"]
