@@ -1,4 +1,4 @@
-"""Env-ticks per second of the paper scene with the camera model: jitted JAX vs vectorised NumPy.
+"""Env-ticks per second of the paper scene with the camera model: jitted JAX vs vectorised NumPy and plain C.
 
     python -m benchmarks.throughput [--out results/throughput] [--smoke]
 
@@ -7,6 +7,9 @@ starts, a random primitive per env and tick (drawn before the timed call, the sa
 for both engines). Compile time is measured apart (ahead-of-time `lower().compile()`)
 and excluded; the best of `repeats` timed calls is reported next to the median.
 NumPy: `benchmarks.numpy_step` on the same starts and primitives, in the same run.
+C: `benchmarks/c_step` (a plain C loop of the same tick, auto-vectorised, one thread),
+built with the system C compiler at run time and skipped with a message without one;
+`ratio_vs_c` is how many times the C loop's rate the JAX step's is below (1 = as fast).
 Rates are env-ticks per wall second of the best call; `ticks_per_cpu_s` divides by
 the CPU time of that call instead (all threads), steadier on a shared machine.
 Terminal envs stay in the batch (frozen, still computed, as in every batched rollout);
@@ -15,6 +18,7 @@ Terminal envs stay in the batch (frozen, still computed, as in every batched rol
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -22,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks import c_step
 from benchmarks.numpy_step import NumpyPaperStep, from_jax_state
 from benchmarks.timing import time_calls as _time
 from experiments.common import finish
@@ -68,6 +73,25 @@ def bench_numpy(params, starts, prims, repeats):
                 ticks_per_cpu_s=ticks * num_envs / cpu, seconds_per_call=best, ticks_per_call=ticks)
 
 
+def bench_c(params, starts, prims, repeats):
+    """The plain C loop (benchmarks/c_step) on the same starts and primitives; None without a compiler."""
+    if c_step.load() is None:
+        return None
+    stepper = c_step.CPaperStep(params)
+    state0 = c_step.from_jax_state(starts)
+    prims = np.ascontiguousarray(prims, np.int32)
+
+    def run():
+        stepper.run({k: v.copy() for k, v in state0.items()}, prims)
+
+    run()  # warm-up
+    best, median, cpu = _time(run, repeats)
+    ticks, num_envs = prims.shape
+    return dict(ticks_per_s=ticks * num_envs / best, ticks_per_s_median=ticks * num_envs / median,
+                ticks_per_cpu_s=ticks * num_envs / cpu, seconds_per_call=best, ticks_per_call=ticks,
+                cflags=c_step.cflags())
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m benchmarks.throughput", description=__doc__.splitlines()[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -94,13 +118,22 @@ def main(argv=None):
         prims = jax.random.randint(k_prim, (ticks, num_envs), 0, scene.num_primitives, jnp.int32)
         j = bench_jax(scene, params, starts, prims, repeats)
         n = bench_numpy(params, starts, np.asarray(prims[:np_ticks]), max(1, repeats // 2))
-        per_b[str(num_envs)] = dict(num_envs=num_envs, jax=j, numpy=n, reset_with_compile_s=reset_s,
-                                    ratio_vs_numpy=j["ticks_per_s"] / n["ticks_per_s"],
-                                    ratio_vs_numpy_cpu=j["ticks_per_cpu_s"] / n["ticks_per_cpu_s"])
+        c = bench_c(params, starts, np.asarray(prims), repeats)
+        entry = dict(num_envs=num_envs, jax=j, numpy=n, c=c, reset_with_compile_s=reset_s,
+                     ratio_vs_numpy=j["ticks_per_s"] / n["ticks_per_s"],
+                     ratio_vs_numpy_cpu=j["ticks_per_cpu_s"] / n["ticks_per_cpu_s"])
+        if c is not None:   # ratio_vs_c: how many times slower than the plain C loop (lower is better)
+            entry.update(ratio_vs_c=c["ticks_per_s"] / j["ticks_per_s"],
+                         ratio_vs_c_cpu=c["ticks_per_cpu_s"] / j["ticks_per_cpu_s"])
+        per_b[str(num_envs)] = entry
+        c_text = (f"  C {c['ticks_per_s'] / 1e6:6.1f} M ticks/s: JAX {entry['ratio_vs_c']:.1f}x slower "
+                  f"({entry['ratio_vs_c_cpu']:.1f}x per CPU s)" if c else f"  C skipped ({c_step.why_not()})")
         print(f"B={num_envs:6d}  jax {j['ticks_per_s'] / 1e6:7.2f} M ticks/s (compile {j['compile_s']:.1f} s)"
-              f"  numpy {n['ticks_per_s'] / 1e6:6.2f} M ticks/s  ratio {per_b[str(num_envs)]['ratio_vs_numpy']:.1f}x"
-              f"  (per CPU second: {j['ticks_per_cpu_s'] / 1e6:.2f} vs {n['ticks_per_cpu_s'] / 1e6:.2f} M)",
-              flush=True)
+              f"  numpy {n['ticks_per_s'] / 1e6:6.2f} M ticks/s  ratio {entry['ratio_vs_numpy']:.1f}x"
+              f"  (per CPU second: {j['ticks_per_cpu_s'] / 1e6:.2f} vs {n['ticks_per_cpu_s'] / 1e6:.2f} M)"
+              + c_text, flush=True)
+    if c_step.load() is None:
+        print(f"C reference skipped: {c_step.why_not()}", flush=True)
 
     payload = dict(
         benchmark="throughput", scene="paper", camera_model=True, smoke=args.smoke, seed=args.seed,
@@ -108,6 +141,12 @@ def main(argv=None):
         ratio_vs_numpy={b: e["ratio_vs_numpy"] for b, e in per_b.items()},
         jax_ticks_per_s={b: e["jax"]["ticks_per_s"] for b, e in per_b.items()},
         numpy_ticks_per_s={b: e["numpy"]["ticks_per_s"] for b, e in per_b.items()},
+        ratio_vs_c={b: e.get("ratio_vs_c") for b, e in per_b.items()},
+        ratio_vs_c_cpu={b: e.get("ratio_vs_c_cpu") for b, e in per_b.items()},
+        c_ticks_per_s={b: e["c"]["ticks_per_s"] if e["c"] else None for b, e in per_b.items()},
+        c_reference=(dict(source="benchmarks/c_step/step.c", cflags=c_step.cflags()) if c_step.load()
+                     else dict(skipped=c_step.why_not())),
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
         substeps=params.substeps, limits=LIMITS, total_wall_seconds=time.perf_counter() - started)
     path = finish(args.out, payload, started)
     print(f"wrote {path}")

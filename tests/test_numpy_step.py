@@ -86,4 +86,7 @@ def test_throughput_smoke_writes_results(tmp_path):
     for entry in saved["per_B"].values():
         assert entry["jax"]["ticks_per_s"] > 0 and entry["numpy"]["ticks_per_s"] > 0
         assert entry["jax"]["compile_s"] > 0
+        if entry["c"] is not None:
+            assert entry["c"]["ticks_per_s"] > 0 and entry["ratio_vs_c"] > 0 and entry["ratio_vs_c_cpu"] > 0
+    assert set(saved["ratio_vs_c"]) == {"128"} and "c_reference" in saved
     assert "versions" in saved and "device" in saved and payload["smoke"] is True
