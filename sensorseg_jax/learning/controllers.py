@@ -15,8 +15,8 @@ tick. They differ only in where that egocentric picture comes from:
 
 The law, in field terms (field frame from the posts: x along the goal line, y towards
 the goal, the goal line at y = field_size / 2):
-  aim      a point just behind the goal line, its x the ball's clipped to the inner
-           mouth (|x| <= goal_width / 2 - 0.15 m);
+  aim      the point of the goal line at the ball's x clipped to the inner mouth
+           (|x| <= goal_width / 2 - aim_inset);
   behind   the point `behind` m from the ball on the aim-ball line, on the far side from
            the aim, clamped `margin` m inside the field;
   push     (phase 1) when the robot is behind the ball on that line, facing along it:
@@ -24,8 +24,8 @@ the goal, the goal line at y = field_size / 2):
            fwd_right); the front face kicks the ball along the robot's heading, the robot
            follows and kicks again. The phase holds with looser tolerances, and ends when
            the robot drifts off the line, turns away, or the ball is no longer in front.
-  approach (phase 0) drive to `behind` (or, when the straight path passes the ball, to a
-           detour point beside the ball on the robot's side), turning on the spot for
+  approach (phase 0) drive to `behind` (or, while the robot is not yet behind the ball and
+           the straight path passes it, to a detour point beside the ball on the robot's side), turning on the spot for
            large heading errors and arcing for small ones; at the point, turn on the spot
            to face along the line.
 """
@@ -56,7 +56,7 @@ class LawConfig:
     """Distances (m) and angles (rad) of the decision law; see the module docstring."""
 
     behind: float = 0.36          # robot centre to ball centre when lined up to push
-    margin: float = 0.3           # the behind / detour points stay this far inside the field
+    margin: float = 0.12          # the behind / detour points stay this far inside the field
     aim_inset: float = 0.15       # the aim stays this far inside the posts
     detour: float = 0.45          # detour point: this far beside the ball ...
     detour_back: float = 0.1      # ... and this far behind it (along the line)
@@ -101,7 +101,7 @@ def soccer_law(ball, post_l, post_r, pushing, params, cfg: LawConfig):
 
     ball_f = to_field(ball)
     inner = jnp.maximum(0.5 * params.goal_width - cfg.aim_inset, 0.0)
-    aim_f = jnp.stack([jnp.clip(ball_f[0], -inner, inner), half + 0.2])
+    aim_f = jnp.stack([jnp.clip(ball_f[0], -inner, inner), jnp.float32(half)])
     u_f = _unit(aim_f - ball_f)
     u = u_f[0] * ex + u_f[1] * ey                    # ball -> aim, robot frame
     behind = from_field(clamp(ball_f - cfg.behind * u_f))
@@ -119,7 +119,10 @@ def soccer_law(ball, post_l, post_r, pushing, params, cfg: LawConfig):
 
     # Approach: straight to the behind point, or round the ball by a detour point.
     seg = jnp.clip((ball @ behind) / jnp.maximum(behind @ behind, 1e-6), 0.0, 1.0)
-    blocked = jnp.linalg.norm(ball - seg * behind) < cfg.clearance
+    ahead_of_ball = -(ball @ u) > -cfg.behind + cfg.arrive      # not yet behind the ball along u
+    # (a behind point clamped close to the ball does not block its own path)
+    clear = jnp.minimum(cfg.clearance, 0.9 * jnp.linalg.norm(behind - ball))
+    blocked = ahead_of_ball & (jnp.linalg.norm(ball - seg * behind) < clear)
     n = jnp.stack([-u[1], u[0]])
     side = jnp.where((-ball) @ n >= 0, 1.0, -1.0)         # the robot's side of the line
     detour = from_field(clamp(to_field(ball + side * cfg.detour * n - cfg.detour_back * u)))
