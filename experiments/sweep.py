@@ -46,7 +46,7 @@ import jax
 import numpy as np
 
 from experiments import table1 as T1
-from experiments.common import finish
+from experiments.common import add_debug_flag, finish, out_dir, positive_float, positive_int, run_cli, seed_list
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.methods import method1 as M
@@ -66,6 +66,8 @@ KEY_INDEX = {"previous_work": 0, "proposed": 1, "fixed_length": 2, "method2": 3}
 class Table1SweepConfig:
     method: str = "proposed"
     scene: str = "paper"
+    world: T1.WorldReadings = T1.WorldReadings()
+    eval_epsilon: float = T1.Table1Config().eval_epsilon
     trials: int = 5000
     val_trials: int = 1000
     proposed: M.Method1Config = T1.Table1Config().proposed
@@ -82,7 +84,8 @@ class Table1SweepConfig:
                                                           max_splits=4))
 
     def table1(self) -> T1.Table1Config:
-        return T1.Table1Config(scene=self.scene, trials=self.trials, val_trials=self.val_trials,
+        return T1.Table1Config(scene=self.scene, world=self.world, eval_epsilon=self.eval_epsilon,
+                               trials=self.trials, val_trials=self.val_trials,
                                proposed=self.proposed, fixed_length=self.fixed_length,
                                previous_work=self.previous_work)
 
@@ -100,14 +103,14 @@ class Table1SweepConfig:
 
 
 @functools.lru_cache(maxsize=None)
-def _scene(name: str):
+def _scene(name: str, world: T1.WorldReadings = T1.WorldReadings()):
     scene = make_scene(name)
-    return scene, scene.default_params().validate()
+    return scene, world.apply(scene.default_params()).validate()
 
 
 @functools.lru_cache(maxsize=None)
-def _starts(scene_name: str, trials: int, seed: int):
-    scene, params = _scene(scene_name)
+def _starts(scene_name: str, trials: int, seed: int, world: T1.WorldReadings = T1.WorldReadings()):
+    scene, params = _scene(scene_name, world)
     return ev.make_starts(scene, params, trials, seed)
 
 
@@ -122,24 +125,24 @@ def _eval_summary(event, t) -> dict:
 _BATCHED: dict = {}  # (method, scene, config structure) -> compiled batched function (per process)
 
 
-def _method1_batched(scene_name: str, config: M.Method1Config):
-    key = ("proposed", scene_name, structure(config))
+def _method1_batched(scene_name: str, config: M.Method1Config, world: T1.WorldReadings, eval_epsilon: float):
+    key = ("proposed", scene_name, structure(config), world, eval_epsilon)
     if key not in _BATCHED:
-        scene, params = _scene(scene_name)
+        scene, params = _scene(scene_name, world)
 
         def one(cfg, k, starts):
             res = M.make_build(scene, params, cfg)(k)
-            final = ev.run_trials(scene, params, starts, res.policy)
+            final = ev.run_trials(scene, params, starts, T1.with_epsilon(scene, res.policy, eval_epsilon))
             return res, final.event, final.t
 
         _BATCHED[key] = batched(one)
     return _BATCHED[key]
 
 
-def _method2_batched(scene_name: str, config: m2.Method2Config):
-    key = ("method2", scene_name, structure(config))
+def _method2_batched(scene_name: str, config: m2.Method2Config, world: T1.WorldReadings):
+    key = ("method2", scene_name, structure(config), world)
     if key not in _BATCHED:
-        scene, params = _scene(scene_name)
+        scene, params = _scene(scene_name, world)
         trainer = m2.make_trainer(config, scene, params)
 
         def one(cfg, k, starts):
@@ -166,15 +169,19 @@ class Table1Sweep(Experiment):
 
     def identity(self, c: Table1SweepConfig) -> dict:
         out = {"method": c.method, "scene": c.scene, "trials": c.trials, c.method: getattr(c, c.method)}
+        if c.world != T1.WorldReadings():  # (absent at the defaults: earlier records keep their keys)
+            out["world"] = c.world
+        if c.eval_epsilon and c.method != "method2":
+            out["eval_epsilon"] = c.eval_epsilon
         if c.method == "previous_work":
             out["val_trials"] = c.val_trials
         return out
 
     def batch_key(self, c: Table1SweepConfig):
         if c.method == "proposed" and not c.proposed.explore_envs:
-            return ("proposed", c.scene, c.trials, structure(c.proposed))
+            return ("proposed", c.scene, c.trials, structure(c.proposed), c.world, c.eval_epsilon)
         if c.method == "method2":
-            return ("method2", c.scene, c.trials, structure(c.method2))
+            return ("method2", c.scene, c.trials, structure(c.method2), c.world)
         return None
 
     def run_batch(self, configs, seeds):
@@ -182,26 +189,27 @@ class Table1Sweep(Experiment):
         if self.batch_key(c0) is None:
             return [self.run_one(c, s) for c, s in zip(configs, seeds)]
         keys = np.stack([np.asarray(_key(s, c0.method)) for s in seeds])
-        starts = stack([_starts(c0.scene, c0.trials, s) for s in seeds])
+        starts = stack([_starts(c0.scene, c0.trials, s, c0.world) for s in seeds])
         if c0.method == "proposed":
             sub = [c.proposed for c in configs]
-            res, event, t = _method1_batched(c0.scene, sub[0])(stack(sub), keys, starts)
+            res, event, t = _method1_batched(c0.scene, sub[0], c0.world, c0.eval_epsilon)(stack(sub), keys, starts)
             return [self._method1_metrics(c0.scene, cfg, r, e, tt)
                     for cfg, r, e, tt in zip(sub, unstack(res, len(sub)), event, t)]
         sub = [c.method2 for c in configs]
-        metrics, goals, event, t = _method2_batched(c0.scene, sub[0])(stack(sub), keys, starts)
+        metrics, goals, event, t = _method2_batched(c0.scene, sub[0], c0.world)(stack(sub), keys, starts)
         return [self._method2_metrics(cfg, mt, g, e, tt)
                 for cfg, mt, g, e, tt in zip(sub, unstack(metrics, len(sub)), goals, event, t)]
 
     def run_one(self, c: Table1SweepConfig, seed: int) -> dict:
-        scene, params = _scene(c.scene)
-        starts = _starts(c.scene, c.trials, seed)
+        scene, params = _scene(c.scene, c.world)
+        starts = _starts(c.scene, c.trials, seed, c.world)
         key = _key(seed, c.method)
         if c.method == "previous_work":
             val_starts = ev.make_starts(scene, params, c.val_trials, seed + 1_000_003)
             row = T1.run_previous_work(scene, params, c.table1(), key, starts, val_starts, progress=False)
         elif c.method in ("proposed", "fixed_length"):
-            row = T1.run_method1(scene, params, getattr(c, c.method), key, starts, progress=False)
+            row = T1.run_method1(scene, params, getattr(c, c.method), key, starts, progress=False,
+                                 eval_epsilon=c.eval_epsilon)
         else:
             return self.run_batch([c], [seed])[0]
         row["starts_digest"] = T1.starts_digest(starts)
@@ -293,18 +301,19 @@ def parse_args(argv=None):
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--experiment", default="table1", choices=sorted(EXPERIMENTS))
     p.add_argument("--grid", type=Path, required=True, help="grid file (.toml or .json)")
-    p.add_argument("--out", type=Path, default=None,
+    p.add_argument("--out", type=out_dir, default=None,
                    help="output folder (default results/<grid name>, with _smoke appended under --smoke)")
     p.add_argument("--smoke", action="store_true", help="the experiment's smoke budget, grid [smoke], 2 seeds")
-    p.add_argument("--seeds", default=None, help="comma-separated seeds instead of the grid's")
+    p.add_argument("--seeds", type=seed_list, default=None, help="comma-separated seeds instead of the grid's")
     p.add_argument("--backend", default="local", choices=("local", "ray"))
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local one)")
-    p.add_argument("--ray-cpus", type=float, default=1, help="CPUs Ray reserves per batch")
-    p.add_argument("--batch-size", type=int, default=None, help="most points per vmapped batch (grid's by default)")
+    p.add_argument("--ray-cpus", type=positive_float, default=1, help="CPUs Ray reserves per batch")
+    p.add_argument("--batch-size", type=positive_int, default=None, help="most points per vmapped batch (grid's by default)")
     p.add_argument("--retry-failed", action="store_true", help="rerun points recorded as failed")
     p.add_argument("--jax-cache", type=Path, default=None,
                    help="persistent XLA compilation cache (a resumed sweep skips recompiling)")
     p.add_argument("--no-progress", action="store_true")
+    add_debug_flag(p)
     return p.parse_args(argv)
 
 
@@ -314,10 +323,13 @@ def main(argv=None) -> dict:
     if args.jax_cache:
         jax.config.update("jax_compilation_cache_dir", str(args.jax_cache))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    seeds = None if args.seeds is None else [int(s) for s in args.seeds.split(",") if s.strip()]
-    grid = load_grid(args.grid, seeds, smoke=args.smoke)
+    seeds = args.seeds
+    # The whole grid ([base], [smoke], every block) is checked before anything runs or is written.
+    grid = load_grid(args.grid, seeds, smoke=args.smoke,
+                     resolve=lambda overrides, smoke: EXPERIMENTS[args.experiment](smoke=smoke).resolve(overrides))
     if grid.experiment not in (None, args.experiment):
-        raise SystemExit(f"{args.grid} is a grid for experiment {grid.experiment!r}, not {args.experiment!r}")
+        raise ParamError(f"{args.grid} is a grid for experiment {grid.experiment!r}, not --experiment "
+                         f"{args.experiment!r}")
     name = grid.name or f"sweep_{args.grid.stem}"
     out = args.out or Path("results") / (name + ("_smoke" if args.smoke else ""))
     experiment = EXPERIMENTS[args.experiment](smoke=args.smoke)
@@ -361,4 +373,4 @@ if __name__ == "__main__":
     # by reference (experiments.sweep.Table1Sweep), not as a copy of __main__.
     from experiments import sweep
 
-    sweep.main()
+    run_cli(sweep.main)

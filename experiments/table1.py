@@ -20,9 +20,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments.common import base_parser, finish
+from experiments.common import base_parser, finish, nonneg_int, positive_int, run_cli
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
+from sensorseg_jax.learning.policy import EpsilonPolicy
 from sensorseg_jax.methods import grid as G
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.plotting.states import table1_figure
@@ -41,8 +42,25 @@ METHODS = ("previous_work", "proposed", "fixed_length")
 
 
 @dataclasses.dataclass(frozen=True)
+class WorldReadings:
+    """Overrides of the scene's world readings (None: the scene's default; docs/readings.md)."""
+
+    ball_decay_period: float | None = None   # s the ball's speed takes to fall by x0.8
+    walls: bool | None = None                # walled field instead of an open one
+    trial_ticks: int | None = None           # time limit of a trial
+
+    def apply(self, params):
+        changes = {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+        return params.replace(**changes) if changes else params
+
+
+@dataclasses.dataclass(frozen=True)
 class Table1Config:
     scene: str = "paper"
+    world: WorldReadings = WorldReadings()
+    # Run-time randomness of every row's policy (the reading "how loops are handled",
+    # docs/readings.md): a random primitive on this share of ticks; 0 = greedy.
+    eval_epsilon: float = 0.0
     trials: int = 5000
     val_trials: int = 1000
     proposed: M.Method1Config = M.Method1Config()
@@ -69,9 +87,14 @@ def starts_digest(starts) -> str:
     return h.hexdigest()[:16]
 
 
+def with_epsilon(scene, policy, epsilon: float):
+    """The policy a row is evaluated with: its own, with `epsilon` random primitives."""
+    return EpsilonPolicy(base=policy, epsilon=epsilon, num_primitives=scene.num_primitives) if epsilon else policy
+
+
 def run_previous_work(scene, params, cfg: Table1Config, key, starts, val_starts, progress):
     th = G.GridThresholds.thirds()
-    policy_of = lambda q: G.GridQPolicy(thresholds=th, q=q)  # noqa: E731
+    policy_of = lambda q: with_epsilon(scene, G.GridQPolicy(thresholds=th, q=q), cfg.eval_epsilon)  # noqa: E731
     validate = lambda pol: ev.evaluate(scene, params, val_starts, pol)["success_rate"]  # noqa: E731
     q, log = QL.train(scene, params, lambda o: G.grid_state(th, o), G.NUM_STATES, policy_of,
                       cfg.previous_work, key, validate, progress, easiness=G.easiness)
@@ -80,10 +103,10 @@ def run_previous_work(scene, params, cfg: Table1Config, key, starts, val_starts,
             "search_ticks": log["search_ticks"], **result, "learning": log}
 
 
-def run_method1(scene, params, m1cfg: M.Method1Config, key, starts, progress):
+def run_method1(scene, params, m1cfg: M.Method1Config, key, starts, progress, eval_epsilon: float = 0.0):
     built = M.build(scene, params, m1cfg, key, progress)
     summary = M.summary(scene, m1cfg, built)
-    result = ev.evaluate(scene, params, starts, built.policy)
+    result = ev.evaluate(scene, params, starts, with_epsilon(scene, built.policy, eval_epsilon))
     return {"num_states": summary["num_states"], "search_ticks": summary["search_ticks"], **result,
             "construction": {k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")}}
 
@@ -93,7 +116,7 @@ def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progr
     from tqdm.auto import tqdm
 
     scene = make_scene(cfg.scene)
-    params = scene.default_params().validate()
+    params = cfg.world.apply(scene.default_params()).validate()
     starts = ev.make_starts(scene, params, cfg.trials, seed)
     val_starts = ev.make_starts(scene, params, cfg.val_trials, seed + 1_000_003)
     digest = starts_digest(starts)
@@ -108,7 +131,7 @@ def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progr
             if method == "previous_work":
                 row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
             else:
-                row = run_method1(scene, params, getattr(cfg, method), key, starts, progress)
+                row = run_method1(scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon)
             return {"method": method, **row, "wall_seconds": time.perf_counter() - t0, "starts_digest": digest}
 
         rows.append(load_or_run(out / "rows" / f"{method}.json", {"method": method, "cfg": cfg, "seed": seed},
@@ -135,10 +158,10 @@ def markdown(rows, meta: str) -> str:
 
 def main(argv=None):
     parser = base_parser("table1", __doc__.split("\n\n")[0])
-    parser.add_argument("--scene", default="paper", help=f"scene engine, one of {', '.join(scene_names())}")
-    parser.add_argument("--trials", type=int, default=None, help="evaluation trials per row (default 5000; 200 with --smoke)")
+    parser.add_argument("--scene", default="paper", choices=scene_names(), help="scene engine")
+    parser.add_argument("--trials", type=positive_int, default=None, help="evaluation trials per row (default 5000; 200 with --smoke)")
     parser.add_argument("--fresh", action="store_true", help="recompute rows even if saved ones match")
-    parser.add_argument("--easy-missions", type=int, default=0, metavar="TICKS",
+    parser.add_argument("--easy-missions", type=nonneg_int, default=0, metavar="TICKS",
                         help="Q-learning baseline learns from easy missions (near ball and goal first), "
                              "widening to all starts over this many ticks; 0 = off")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
@@ -166,4 +189,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from sensorseg_jax.pytree import pytree_dataclass
+from sensorseg_jax.pytree import pytree_dataclass, static
 
 
 class Policy:
@@ -45,3 +45,30 @@ class RepeatPrimitive(Policy):
 
     def act(self, carry, obs, key):
         return jnp.asarray(self.primitive, jnp.int32), carry
+
+
+@pytree_dataclass
+class EpsilonPolicy(Policy):
+    """`base`, but on each tick a random primitive with probability `epsilon`.
+
+    The reading "how loops are handled" (docs/readings.md): a deterministic policy over
+    states that hide part of the world can cycle for ever (with the ball lost, two goal
+    cells whose greedy actions lead into each other); a little randomness at run time
+    breaks such cycles. epsilon = 0 is the plain greedy policy.
+    """
+
+    base: Policy
+    epsilon: jnp.ndarray
+    num_primitives: int = static(8)
+
+    def init(self, obs):
+        return self.base.init(obs)
+
+    def act(self, carry, obs, key):
+        import jax
+
+        k_base, k_coin, k_prim = jax.random.split(key, 3)
+        primitive, carry = self.base.act(carry, obs, k_base)
+        random = jax.random.randint(k_prim, (), 0, self.num_primitives)
+        explore = jax.random.uniform(k_coin) < self.epsilon
+        return jnp.where(explore, random, primitive).astype(jnp.int32), carry

@@ -25,6 +25,9 @@ from sensorseg_jax.pytree import pytree_dataclass, static
 from sensorseg_jax.scenes.base import GOAL, RUNNING, TIMEOUT, Scene, SceneState
 
 
+KEEP_RULES = ("best", "last")
+
+
 @pytree_dataclass
 class QConfig:
     """Q-learning and its stopping rule.
@@ -51,11 +54,16 @@ class QConfig:
     # `easiness(obs)`), widening linearly to all starts over the first easy_ticks ticks.
     easy_ticks: int = static(0)
     easy_start: float = static(0.1)
+    # Which table training returns (open reading "what the baseline keeps", docs/readings.md):
+    # "best" = the one with the best validation success so far, "last" = the final one.
+    keep: str = static("best")
 
     def validate(self) -> "QConfig":
         for name in ("num_envs", "chunk_ticks", "pool_size", "budget_ticks", "eval_every_ticks",
                      "val_trials", "patience"):
             check_batch_size(name, getattr(self, name))
+        if self.keep not in KEEP_RULES:
+            raise ParamError(f"keep={self.keep!r} must be one of {KEEP_RULES}")
         for name, lo, hi in (("alpha", 0, 1), ("gamma", 0, 1), ("epsilon", 0, 1)):
             v = getattr(self, name)
             if isinstance(v, float) and not lo <= v <= hi:
@@ -168,6 +176,7 @@ def train(scene: Scene, params, classify: Callable, num_states: int, make_policy
     chunks_per_eval = max(1, config.eval_every_ticks // ticks_per_chunk)
     max_chunks = max(1, config.budget_ticks // ticks_per_chunk)
     curve, best, stale, ticks = [], -1.0, 0, 0
+    kept = {"q": None, "val_success_rate": -1.0, "ticks": 0}
     bar = tqdm(total=max_chunks * ticks_per_chunk, desc="Q-learning (hand-designed grid)", unit="tick",
                unit_scale=True, disable=not progress, leave=False)
     for i in range(1, max_chunks + 1):
@@ -180,6 +189,8 @@ def train(scene: Scene, params, classify: Callable, num_states: int, make_policy
             rate = float(validate(make_policy(carry.q)))
             curve.append({"ticks": ticks, "val_success_rate": rate})
             bar.set_postfix(val_success=f"{rate:.3f}")
+            if rate > kept["val_success_rate"]:
+                kept = {"q": carry.q, "val_success_rate": rate, "ticks": ticks}
             if ticks < config.easy_ticks:
                 continue  # still on easy missions: no verdict yet
             if rate > best + config.tolerance:
@@ -190,6 +201,10 @@ def train(scene: Scene, params, classify: Callable, num_states: int, make_policy
                     break
     bar.close()
     stopped = "budget" if ticks >= max_chunks * ticks_per_chunk else "no_improvement"
-    log = {"search_ticks": ticks, "learning_curve": curve, "stopped_by": stopped,
+    q = carry.q if config.keep == "last" or kept["q"] is None else kept["q"]
+    log = {"search_ticks": ticks, "learning_curve": curve, "stopped_by": stopped, "kept": config.keep,
+           "kept_at_ticks": ticks if config.keep == "last" else kept["ticks"],
+           "kept_val_success_rate": curve[-1]["val_success_rate"] if config.keep == "last"
+           else kept["val_success_rate"],
            "actions_completed": int(carry.transitions), "states_visited": int(np.sum(np.any(np.asarray(carry.q) != 0, 1)))}
-    return carry.q, log
+    return q, log

@@ -47,11 +47,16 @@ class Method1Config:
     # starts one tick from the goal, and random resets essentially never are).
     explore_envs: int = static(0)
     explore_ticks: int = static(100)
+    # How the built policy ends an action (`Method1Policy`; open reading, docs/readings.md).
+    switch_on: str = static("lower_stage")
+    lost_switch: bool = static(True)
 
     def validate(self) -> "Method1Config":
         for name in ("rollouts_per_stage", "max_stages", "coverage_samples", "min_points", "lost_rollouts",
                      "explore_ticks"):
             check_batch_size(name, getattr(self, name))
+        if self.switch_on not in SWITCH_RULES:
+            raise ParamError(f"switch_on={self.switch_on!r} must be one of {SWITCH_RULES}")
         if self.explore_envs < 0:
             raise ParamError(f"explore_envs={self.explore_envs} must be >= 0")
         if self.explore_envs and self.action_ticks != 1:
@@ -86,24 +91,31 @@ class HeldAction:
     slot: jnp.ndarray       # i32 that state's slot
     primitive: jnp.ndarray  # i32
     ticks: jnp.ndarray      # i32 ticks it has been held
+    code: jnp.ndarray       # i32 lost code seen on the previous tick
+
+
+SWITCH_RULES = ("lower_stage", "state_change")
 
 
 @pytree_dataclass
 class Method1Policy(Policy):
     """The policy the state space implies: classify x, repeat its state's primitive.
 
-    `switch_on="state_change"` (default, the paper's definition of an action): the
-    primitive is repeated until the state that owns x changes. `"lower_stage"` (the
-    footnote to Fig. 3, kept as an ablation): it is repeated until x enters a state
-    of a lower stage. Either way an action lasts at most the construction interval
-    `action_ticks` (beyond it the construction promised nothing); with
-    action_ticks = 1 a decision is made every tick (the fixed-length reference).
-    Deciding: an observed vector takes the action of the state that owns it (lowest
-    stage, then smallest Mahalanobis distance); a vector inside no ellipsoid takes
-    the nearest one. With the ball or the goal out of view the held action goes on
-    (as in construction, where lost frames are simply outside Z_T); a decision
-    without a view takes the action of its lost code (which side each object was
-    lost to): the primitive that most often led into a constructed state in one
+    When an action ends (open reading "method 1's decision rule", docs/readings.md):
+    - `switch_on="lower_stage"` (the paper's main text, Simulation I: the robot "continues
+      to take the same action (downward) until entering the state S_1^rt belonging to
+      S_1"): the primitive is repeated until x enters a state of a lower stage than the
+      one the action was chosen in. Footnote 3 adds only that switching on every state
+      change gives the same path there.
+    - `switch_on="state_change"`: repeated until the state that owns x changes.
+    - `lost_switch`: with the ball or the goal out of view, the action also ends when the
+      lost code (which side each object was lost to) changes: a lost code is a state too.
+    Either way an action lasts at most the construction interval `action_ticks` (beyond
+    it the construction promised nothing); with action_ticks = 1 a decision is made every
+    tick (the fixed-length reference). Deciding: an observed vector takes the action of
+    the state that owns it (lowest stage, then smallest Mahalanobis distance); a vector
+    inside no ellipsoid takes the nearest one; a decision without a view takes the action
+    of its lost code: the primitive that most often led into a constructed state in one
     action during construction.
     """
 
@@ -111,25 +123,29 @@ class Method1Policy(Policy):
     actions: jnp.ndarray        # i32[K] primitive of each slot
     lost_actions: jnp.ndarray   # i32[3**k] primitive of each lost code
     action_ticks: jnp.ndarray   # i32 the construction interval
-    switch_on: str = static("state_change")  # or "lower_stage" (the footnote to Fig. 3)
+    switch_on: str = static("lower_stage")
+    lost_switch: bool = static(True)
 
     def init(self, obs: Obs):
         return HeldAction(stage=jnp.int32(NO_STAGE), slot=jnp.int32(-1), primitive=jnp.int32(0),
-                          ticks=jnp.int32(self.action_ticks))
+                          ticks=jnp.int32(self.action_ticks), code=lost_code(obs))
 
     def act(self, carry: HeldAction, obs: Obs, key):
         slot, inside = E.classify(self.ells, obs.x)
         stage = self.ells.rank[slot]
+        code = lost_code(obs)
         if self.switch_on == "lower_stage":
             arrived = obs.observed & inside & (stage < carry.stage)
         else:
             arrived = obs.observed & ((slot != carry.slot) | (carry.stage == NO_STAGE))
+        if self.lost_switch:
+            arrived = arrived | (~obs.observed & (code != carry.code))
         decide = arrived | (carry.ticks >= self.action_ticks)
-        chosen = jnp.where(obs.observed, self.actions[slot], self.lost_actions[lost_code(obs)])
+        chosen = jnp.where(obs.observed, self.actions[slot], self.lost_actions[code])
         primitive = jnp.where(decide, chosen, carry.primitive).astype(jnp.int32)
         held = HeldAction(stage=jnp.where(decide, jnp.where(obs.observed, stage, NO_STAGE), carry.stage),
                           slot=jnp.where(decide, slot, carry.slot),
-                          primitive=primitive, ticks=jnp.where(decide, 1, carry.ticks + 1))
+                          primitive=primitive, ticks=jnp.where(decide, 1, carry.ticks + 1), code=code)
         return primitive, held
 
     def state_of(self, obs: Obs):
@@ -472,7 +488,8 @@ def _finish(scene, config, bs: BuildState, lost_out, explore_ticks=0) -> Method1
     _, _, slot_action = _slot_layout(config, scene.num_primitives)
     lost_actions, wins, tries, lticks = lost_out
     policy = Method1Policy(ells=bs.ells, actions=jnp.asarray(slot_action, jnp.int32), lost_actions=lost_actions,
-                           action_ticks=jnp.asarray(config.action_ticks, jnp.int32))
+                           action_ticks=jnp.asarray(config.action_ticks, jnp.int32),
+                           switch_on=config.switch_on, lost_switch=config.lost_switch)
     return Method1Result(build=bs, policy=policy, lost_wins=wins, lost_tries=tries, lost_ticks=lticks,
                          explore_ticks=jnp.asarray(explore_ticks, jnp.int32))
 

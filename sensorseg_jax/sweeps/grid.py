@@ -83,11 +83,29 @@ def _seeds(value) -> list[int]:
     return seeds
 
 
-def parse_grid(spec: dict, seeds_override: list[int] | None = None, smoke: bool = False) -> Grid:
-    known = {"name", "experiment", "seeds", "batch_size", "base", "smoke", "sweep"}
-    unknown = set(spec) - known
+KNOWN_KEYS = ("name", "experiment", "seeds", "batch_size", "base", "smoke", "sweep")
+
+
+def _check_structure(spec) -> None:
+    """The shape of a grid: known top-level keys, tables where tables belong (values are checked later)."""
+    if not isinstance(spec, dict):
+        raise ParamError(f"grid: expected a table (a JSON object) at the top, got {type(spec).__name__}")
+    unknown = set(spec) - set(KNOWN_KEYS)
     if unknown:
-        raise ParamError(f"grid: unknown top-level keys {sorted(unknown)}; expected some of {sorted(known)}")
+        raise ParamError(f"grid: unknown top-level keys {sorted(unknown)}; expected some of {list(KNOWN_KEYS)}")
+    for key in ("name", "experiment"):
+        if key in spec and not isinstance(spec[key], str):
+            raise ParamError(f"grid: {key}={spec[key]!r} must be a string")
+    for key in ("base", "smoke"):
+        if key in spec and not isinstance(spec[key], dict):
+            raise ParamError(f"grid: [{key}] must be a table of overrides, got {spec[key]!r}")
+    sweep = spec.get("sweep", [])
+    if not isinstance(sweep, list) or not all(isinstance(b, dict) for b in sweep):
+        raise ParamError(f"grid: sweep must be a list of tables ([[sweep]] blocks), got {sweep!r}")
+
+
+def parse_grid(spec: dict, seeds_override: list[int] | None = None, smoke: bool = False) -> Grid:
+    _check_structure(spec)
     seeds = _seeds(seeds_override if seeds_override is not None else spec.get("seeds", [0]))
     if smoke and seeds_override is None:
         seeds = seeds[:2]
@@ -111,24 +129,77 @@ def parse_grid(spec: dict, seeds_override: list[int] | None = None, smoke: bool 
                 experiment=spec.get("experiment"), batch_size=batch_size)
 
 
-def load_grid(path: str | Path, seeds_override: list[int] | None = None, smoke: bool = False) -> Grid:
-    """Read a grid file (.toml or .json) and expand it into points."""
+def read_grid_file(path: str | Path) -> dict:
+    """The grid file's contents; a missing, unreadable or malformed file is a ParamError naming it."""
     path = Path(path)
-    if path.suffix == ".toml":
-        spec = tomllib.loads(path.read_text())
-    elif path.suffix == ".json":
-        spec = json.loads(path.read_text())
-    else:
+    if path.suffix not in (".toml", ".json"):
         raise ParamError(f"grid file {path}: use .toml or .json")
-    return parse_grid(spec, seeds_override, smoke)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ParamError(f"grid file {path}: cannot be read ({err.strerror or err})") from err
+    try:
+        return tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as err:
+        raise ParamError(f"grid file {path}: malformed {path.suffix[1:].upper()}: {err}") from err
+
+
+def check_grid(spec: dict, resolve, seeds_override: list[int] | None = None, smoke: bool = False) -> None:
+    """Validate a whole grid before anything runs: `[base]`, `[smoke]` and every `[[sweep]]` point.
+
+    `resolve(overrides, smoke)` builds (and validates) the experiment's config from
+    overrides, raising ParamError on an unknown key, a wrong type or a value out of
+    range. Both budgets are checked whichever one runs (`smoke`: the one that runs, checked
+    first): `[base]` and the blocks on the full config, `[smoke]` and the blocks on the
+    smoke config. The error names the table.
+    """
+    _check_structure(spec)
+    order = (True, False) if smoke else (False, True)
+    for mode in order:
+        table = "smoke" if mode else "base"
+        try:
+            resolve(flatten(spec.get(table, {})), mode)
+        except ParamError as err:
+            raise ParamError(f"grid [{table}]: {err}") from err
+    for smoke in order:
+        grid = parse_grid(spec, seeds_override, smoke)
+        seen = set()
+        for p in grid.points:
+            key = (p.block, repr(sorted(p.overrides.items())))
+            if key in seen:
+                continue
+            seen.add(key)
+            try:
+                resolve(p.overrides, smoke)
+            except ParamError as err:
+                table = "[smoke]" if smoke else "[base]"
+                where = f"[[sweep]] block {p.block} (with {table})" if spec.get("sweep") else table
+                raise ParamError(f"grid {where}: {err}") from err
+
+
+def load_grid(path: str | Path, seeds_override: list[int] | None = None, smoke: bool = False,
+              resolve=None) -> Grid:
+    """Read a grid file (.toml or .json) and expand it into points; with `resolve`, `check_grid` it first."""
+    spec = read_grid_file(path)
+    try:
+        if resolve is not None:
+            check_grid(spec, resolve, seeds_override, smoke)
+        return parse_grid(spec, seeds_override, smoke)
+    except ParamError as err:
+        raise ParamError(f"{path}: {err}") from err
 
 
 def _coerce(path: str, old, new):
     """Keep each field's type: an int given for a float field is a float; nothing else is guessed."""
+    if old is None:  # an optional override (None: the default applies)
+        return new
     if isinstance(old, bool) or isinstance(new, bool):
         if not (isinstance(old, bool) and isinstance(new, bool)):
             raise ParamError(f"{path}={new!r}: expected {type(old).__name__}")
         return new
+    if dataclasses.is_dataclass(old) and not dataclasses.is_dataclass(new):
+        raise ParamError(f"{path}={new!r}: expected a table of {type(old).__name__} fields, "
+                         f"e.g. {path}.{dataclasses.fields(old)[0].name}")
     if isinstance(old, float) and isinstance(new, int):
         return float(new)
     if isinstance(old, (int, float, str)) and not isinstance(new, type(old)):
