@@ -42,6 +42,7 @@ from mujoco import rollout
 
 from benchmarks.timing import time_calls as _time
 from experiments.common import finish
+from sensorseg_jax.cli import ArgumentParser, add_debug_flag, nonneg_int, out_dir, positive_int, run_cli
 from sensorseg_jax.scenes import RUNNING, make_scene
 from sensorseg_jax.scenes.mjcf import build_model, wheel_targets
 
@@ -88,15 +89,16 @@ def xla_threads() -> int:
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.mjx_throughput",
-                                     description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--out", type=Path, default=Path("results") / "mjx_throughput")
-    parser.add_argument("--seed", type=int, default=0)
+    parser = ArgumentParser(prog="python -m benchmarks.mjx_throughput",
+                            description=__doc__.splitlines()[0],
+                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--out", type=out_dir, default=Path("results") / "mjx_throughput")
+    parser.add_argument("--seed", type=nonneg_int, default=0)
     parser.add_argument("--smoke", action="store_true", help="tiny batches and few ticks (for tests)")
-    parser.add_argument("--ticks", type=int, default=10, help="ticks per timed call")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=None, help="C MuJoCo threads (default: XLA's)")
+    parser.add_argument("--ticks", type=positive_int, default=10, help="ticks per timed call")
+    parser.add_argument("--repeats", type=positive_int, default=3)
+    parser.add_argument("--threads", type=positive_int, default=None, help="C MuJoCo threads (default: XLA's)")
+    add_debug_flag(parser)
     args = parser.parse_args(argv)
     batches = (8, 16) if args.smoke else BATCHES
     ticks, repeats = (2, 1) if args.smoke else (args.ticks, args.repeats)
@@ -191,4 +193,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -28,6 +28,7 @@ import numpy as np
 
 from benchmarks import c_step
 from benchmarks.numpy_step import NumpyPaperStep, from_jax_state
+from sensorseg_jax.cli import ArgumentParser, add_debug_flag, nonneg_int, out_dir, positive_int, run_cli
 from benchmarks.timing import time_calls as _time
 from experiments.common import finish
 from sensorseg_jax.scenes import RUNNING, make_scene
@@ -93,14 +94,15 @@ def bench_c(params, starts, prims, repeats):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.throughput", description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--out", type=Path, default=Path("results") / "throughput")
-    parser.add_argument("--seed", type=int, default=0)
+    parser = ArgumentParser(prog="python -m benchmarks.throughput", description=__doc__.splitlines()[0],
+                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--out", type=out_dir, default=Path("results") / "throughput")
+    parser.add_argument("--seed", type=nonneg_int, default=0)
     parser.add_argument("--smoke", action="store_true", help="tiny batches and few ticks (for tests)")
-    parser.add_argument("--ticks", type=int, default=100, help="ticks per timed JAX call")
-    parser.add_argument("--numpy-ticks", type=int, default=20, help="ticks per timed NumPy call")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--ticks", type=positive_int, default=100, help="ticks per timed JAX call")
+    parser.add_argument("--numpy-ticks", type=positive_int, default=20, help="ticks per timed NumPy call")
+    parser.add_argument("--repeats", type=positive_int, default=5)
+    add_debug_flag(parser)
     args = parser.parse_args(argv)
     batches = (128,) if args.smoke else BATCHES
     ticks, np_ticks, repeats = (5, 3, 2) if args.smoke else (args.ticks, args.numpy_ticks, args.repeats)
@@ -154,4 +156,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from experiments.common import base_parser, finish
+from experiments.common import base_parser, finish, nonneg_int, positive_float, positive_int, run_cli
 from sensorseg_jax.learning.evaluation import evaluate, make_starts
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.plotting.states import state_map_figure
@@ -28,16 +28,16 @@ FOV_DEG = 65.0  # the method 2 section: "its narrow angle of view (65 deg)"
 
 def add_common_args(parser, trials: int, data_capacity: int = 6144, region_capacity: int = 64,
                     eval_trials: int = 5000, explore_eval_trials: int = 1000):
-    parser.add_argument("--scene", default="paper", help=f"scene engine, one of {scene_names()}")
-    parser.add_argument("--trials", type=int, default=trials, help="learning trials")
-    parser.add_argument("--eval-trials", type=int, default=eval_trials, help="trials of the final greedy policy")
-    parser.add_argument("--data-capacity", type=int, default=data_capacity, help="data slots (static)")
-    parser.add_argument("--region-capacity", type=int, default=region_capacity, help="state slots (static)")
+    parser.add_argument("--scene", default="paper", choices=scene_names(), help="scene engine")
+    parser.add_argument("--trials", type=positive_int, default=trials, help="learning trials")
+    parser.add_argument("--eval-trials", type=positive_int, default=eval_trials, help="trials of the final greedy policy")
+    parser.add_argument("--data-capacity", type=positive_int, default=data_capacity, help="data slots (static)")
+    parser.add_argument("--region-capacity", type=positive_int, default=region_capacity, help="state slots (static)")
     add_method2_args(parser)
-    parser.add_argument("--chunk", type=int, default=10, help="trials per jitted call (progress bar)")
-    parser.add_argument("--explore-eval-trials", type=int, default=explore_eval_trials,
+    parser.add_argument("--chunk", type=positive_int, default=10, help="trials per jitted call (progress bar)")
+    parser.add_argument("--explore-eval-trials", type=nonneg_int, default=explore_eval_trials,
                         help="trials of the final policy with the learner's 10 %% random actions (0: skip)")
-    parser.add_argument("--diag-trials", type=int, default=500,
+    parser.add_argument("--diag-trials", type=nonneg_int, default=500,
                         help="greedy trials traced tick by tick for the time-out diagnosis (0: skip)")
     return parser
 
@@ -45,7 +45,7 @@ def add_common_args(parser, trials: int, data_capacity: int = 6144, region_capac
 def add_method2_args(parser):
     """The readings of method 2 that the experiments expose (defaults: Method2Config, FOV_DEG)."""
     d = m2.Method2Config
-    parser.add_argument("--fov", type=float, default=FOV_DEG,
+    parser.add_argument("--fov", type=positive_float, default=FOV_DEG,
                         help="camera's horizontal visual angle in degrees: 65 is the method 2 section's "
                              "'narrow angle of view (65 deg)'; 36 (method 1's Simulation II) is the ablation")
     parser.add_argument("--action-set", default=d.action_set, choices=m2.ACTION_SETS,
@@ -60,7 +60,7 @@ def add_method2_args(parser):
                         help="Q target of the action that ended in a failure: -0.1 once ('once') or "
                              "-0.1 for ever, -0.1 / (1 - gamma) ('forever')")
     parser.add_argument("--gamma", type=float, default=d.gamma, help="discount factor of Q-learning")
-    parser.add_argument("--max-action-ticks", type=int, default=d.max_action_ticks,
+    parser.add_argument("--max-action-ticks", type=positive_int, default=d.max_action_ticks,
                         help="cap on one action's length in ticks (an action lasts until the state "
                              "changes, or this many ticks); 500 = a whole trial, i.e. no cap")
     return parser
@@ -391,4 +391,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -13,7 +13,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments.common import base_parser, finish
+from experiments.common import base_parser, finish, positive_int, run_cli
 from experiments.fig13_incremental import (add_common_args, build_config, evaluate_policy, last20, last20_rate,
                                            per_trial_payload, plot_learning, scene_with_fov, smoke_overrides,
                                            train_with_progress)
@@ -64,9 +64,9 @@ def main(argv=None) -> dict:
     # More data and state slots than Fig. 13: the doubled ball adds a second sensor region.
     parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110, data_capacity=10240,
                              region_capacity=96, eval_trials=2000, explore_eval_trials=0)
-    parser.add_argument("--change-trial", type=int, default=500, help="first trial with the doubled ball")
-    parser.add_argument("--window", type=int, default=100, help="trials per success-rate window")
-    parser.add_argument("--change-eval-trials", type=int, default=500,
+    parser.add_argument("--change-trial", type=positive_int, default=500, help="first trial with the doubled ball")
+    parser.add_argument("--window", type=positive_int, default=100, help="trials per success-rate window")
+    parser.add_argument("--change-eval-trials", type=positive_int, default=500,
                         help="evaluation trials of the policy held at the change")
     args = smoke_overrides(parser.parse_args(argv))
     if args.smoke:
@@ -130,4 +130,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

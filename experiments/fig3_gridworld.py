@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import base_parser, finish
+from experiments.common import base_parser, finish, positive_float, run_cli, unit_fraction
 from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.params import GridParams
@@ -39,9 +39,9 @@ def label_plane(result: M.Method1Result, size: float, pixels: int = 200):
 
 def main(argv=None):
     parser = base_parser("fig3_gridworld", __doc__.split("\n\n")[0])
-    parser.add_argument("--size", type=float, default=100.0, help="side of the square world (grid units)")
-    parser.add_argument("--step", type=float, default=1.0, help="length of one primitive move")
-    parser.add_argument("--coverage", type=float, default=M.Method1Config.coverage_threshold,
+    parser.add_argument("--size", type=positive_float, default=100.0, help="side of the square world (grid units)")
+    parser.add_argument("--step", type=positive_float, default=1.0, help="length of one primitive move")
+    parser.add_argument("--coverage", type=unit_fraction, default=M.Method1Config.coverage_threshold,
                         help="coverage threshold that stops construction (the headline run)")
     args = parser.parse_args(argv)
     started = time.perf_counter()
@@ -84,4 +84,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -14,12 +14,12 @@ import time
 import jax
 import numpy as np
 
-from experiments.common import base_parser, finish
+from experiments.common import base_parser, finish, positive_int, run_cli, unit_fraction
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.plotting.states import ellipsoid_slices_figure
 from sensorseg_jax.plotting.scene_views import save_state_png
-from sensorseg_jax.scenes import EVENT_NAMES, GOAL, make_scene
+from sensorseg_jax.scenes import EVENT_NAMES, GOAL, make_scene, scene_names
 
 
 def save_trial_picture(scene, params, starts, policy, result, path):
@@ -38,11 +38,11 @@ def save_trial_picture(scene, params, starts, policy, result, path):
 
 def main(argv=None):
     parser = base_parser("method1_soccer", __doc__.split("\n\n")[0])
-    parser.add_argument("--scene", default="paper", help="scene engine")
-    parser.add_argument("--trials", type=int, default=5000, help="evaluation trials")
-    parser.add_argument("--action-ticks", type=int, default=M.Method1Config.action_ticks,
+    parser.add_argument("--scene", default="paper", choices=scene_names(), help="scene engine")
+    parser.add_argument("--trials", type=positive_int, default=5000, help="evaluation trials")
+    parser.add_argument("--action-ticks", type=positive_int, default=M.Method1Config.action_ticks,
                         help="the fixed interval: most ticks one primitive is repeated in construction")
-    parser.add_argument("--coverage", type=float, default=M.Method1Config.coverage_threshold,
+    parser.add_argument("--coverage", type=unit_fraction, default=M.Method1Config.coverage_threshold,
                         help="stop construction when this share of observed vectors lies in a state")
     args = parser.parse_args(argv)
     started = time.perf_counter()
@@ -74,4 +74,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 from experiments import fig13_incremental as f13
-from experiments.common import base_parser, finish
+from experiments.common import base_parser, finish, nonneg_int, positive_int, run_cli
 from sensorseg_jax.methods import method2 as m2
 
 NAME = "method2_readings"
@@ -63,10 +63,10 @@ def run_variant(flags, trials: int, eval_trials: int, diag_trials: int, seed: in
 
 def main(argv=None) -> dict:
     parser = base_parser(NAME, __doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=600, help="learning trials per variant")
-    parser.add_argument("--eval-trials", type=int, default=1000, help="greedy evaluation trials per variant")
-    parser.add_argument("--diag-trials", type=int, default=300, help="traced greedy trials for the time-out diagnosis")
-    parser.add_argument("--only", nargs="*", default=None, help=f"variants to run, of {list(VARIANTS)}")
+    parser.add_argument("--trials", type=positive_int, default=600, help="learning trials per variant")
+    parser.add_argument("--eval-trials", type=positive_int, default=1000, help="greedy evaluation trials per variant")
+    parser.add_argument("--diag-trials", type=nonneg_int, default=300, help="traced greedy trials for the time-out diagnosis")
+    parser.add_argument("--only", nargs="*", default=None, choices=list(VARIANTS), help="variants to run")
     parser.add_argument("--fresh", action="store_true", help="recompute variants already in results.json")
     args = parser.parse_args(argv)
     if args.smoke:
@@ -96,4 +96,4 @@ def main(argv=None) -> dict:
 
 if __name__ == "__main__":
     np.set_printoptions(precision=3)
-    main()
+    run_cli(main)

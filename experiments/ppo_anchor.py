@@ -18,7 +18,7 @@ import json
 import time
 from pathlib import Path
 
-from experiments.common import base_parser, finish
+from experiments.common import base_parser, finish, positive_int, run_cli
 from sensorseg_jax.envs.paper_brax import BraxPolicy, brax_training_compat
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.results import to_jsonable
@@ -186,8 +186,8 @@ def figure(payload: dict, table1: dict | None, path: Path, others: dict | None =
 def main(argv=None):
     parser = base_parser("ppo_anchor", __doc__.split("\n\n")[0])
     parser.add_argument("--scene", default="paper", choices=("paper", "mjx"))
-    parser.add_argument("--timesteps", type=int, default=None, help="PPO training budget in env steps")
-    parser.add_argument("--num-evals", type=int, default=None, help="learning-curve points (ppo.train num_evals)")
+    parser.add_argument("--timesteps", type=positive_int, default=None, help="PPO training budget in env steps")
+    parser.add_argument("--num-evals", type=positive_int, default=None, help="learning-curve points (ppo.train num_evals)")
     parser.add_argument("--out-reward", type=float, default=None, help="reward when the ball or robot leaves")
     parser.add_argument("--progress-reward", type=float, default=None,
                         help="shaping: reward per metre the ball comes closer to the goal (paper scene)")
@@ -221,4 +221,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

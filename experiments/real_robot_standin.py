@@ -29,7 +29,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments.common import base_parser, finish
+from experiments.common import base_parser, finish, positive_float, positive_int, run_cli
 from experiments.fig13_incremental import (abbreviation, add_method2_args, ball_goal_plane, evaluate_policy,
                                            per_trial_payload, plot_learning, plot_state_slice, scene_with_fov,
                                            train_with_progress)
@@ -50,14 +50,14 @@ def parse(argv=None):
     parser = base_parser(NAME, __doc__.split("\n\n")[0])
     parser.add_argument("--scene", default="mjx", choices=ENGINES,
                         help="physics engine of the stand-in: MJX, or the same MJCF on C MuJoCo (faster on CPU)")
-    parser.add_argument("--trials", type=int, default=72, help="method 2: learning trials")
-    parser.add_argument("--eps", type=float, default=m2.Method2Config.eps,
+    parser.add_argument("--trials", type=positive_int, default=72, help="method 2: learning trials")
+    parser.add_argument("--eps", type=positive_float, default=m2.Method2Config.eps,
                         help="method 2: merge radius of the data (normalised units); sets how many data are kept")
     add_method2_args(parser)
-    parser.add_argument("--vectors", type=int, default=20000, help="method 1: sensor vectors to log")
-    parser.add_argument("--action-ticks", type=int, default=M.Method1Config.action_ticks,
+    parser.add_argument("--vectors", type=positive_int, default=20000, help="method 1: sensor vectors to log")
+    parser.add_argument("--action-ticks", type=positive_int, default=M.Method1Config.action_ticks,
                         help="method 1: the fixed interval, and the length of each logged run")
-    parser.add_argument("--eval-trials", type=int, default=1000, help="evaluation trials of each final policy")
+    parser.add_argument("--eval-trials", type=positive_int, default=1000, help="evaluation trials of each final policy")
     parser.add_argument("--fresh", action="store_true", help="recompute parts even if saved ones match")
     args = parser.parse_args(argv)
     if args.smoke:
@@ -156,4 +156,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -46,7 +46,7 @@ import jax
 import numpy as np
 
 from experiments import table1 as T1
-from experiments.common import add_debug_flag, finish, out_dir, positive_float, positive_int, run_cli, seed_list
+from experiments.common import ArgumentParser, add_debug_flag, finish, out_dir, positive_float, positive_int, run_cli, seed_list
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.methods import method1 as M
@@ -297,8 +297,8 @@ def markdown(table, metrics) -> str:
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = ArgumentParser(prog="python -m experiments.sweep", description=__doc__.split("\n\n")[0],
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--experiment", default="table1", choices=sorted(EXPERIMENTS))
     p.add_argument("--grid", type=Path, required=True, help="grid file (.toml or .json)")
     p.add_argument("--out", type=out_dir, default=None,
