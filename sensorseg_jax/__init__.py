@@ -5,6 +5,11 @@ methods -> experiments. A lower layer never imports a higher one.
 """
 __version__ = "0.1.0"
 
+# XLA CPU flag defaults (only when XLA_FLAGS is unset): before anything starts XLA.
+from sensorseg_jax import _xla  # noqa: E402
+
+_xla.apply_default_flags()
+
 # Before anything imports mujoco: MUJOCO_GL=osmesa without libOSMesa must not break `import mujoco`.
 from sensorseg_jax import _gl_env  # noqa: E402
 

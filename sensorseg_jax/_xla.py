@@ -1,0 +1,101 @@
+"""XLA / JAX defaults for CPU work, in one place; imported first by `sensorseg_jax/__init__.py`.
+
+XLA_FLAGS
+    When the user has not set XLA_FLAGS, and only on a CPU with AVX-512, the package sets
+    `--xla_cpu_prefer_vector_width=512` (LLVM's default there is 256-bit vectors): the
+    jitted paper step runs ~1.3x faster per CPU second (benchmarks.throughput A/B in
+    subprocesses, README "Performance"), bit for bit the same results. XLA reads the
+    variable once, when its CPU backend starts, so this must happen before the first
+    computation: importing `sensorseg_jax` before using jax is enough. Any XLA_FLAGS the
+    user sets (even empty) are left alone; SENSORSEG_XLA_DEFAULTS=0 turns this off.
+
+Persistent compilation cache
+    `enable_compilation_cache()` points JAX's persistent cache at
+    $SENSORSEG_JAX_CACHE (default ~/.cache/sensorseg_jax/jax) for every compile that takes
+    >= 0.5 s; a rerun of an experiment then loads its executables instead of compiling
+    them (Table 1: results.json `timing`). The experiments call it; SENSORSEG_JAX_CACHE=off
+    disables it, and a cache dir the user configured for JAX (JAX_COMPILATION_CACHE_DIR or
+    jax.config) wins.
+
+One core, one XLA thread
+    `pin_to_one_core(core)` restricts this process to one core before JAX starts, so XLA
+    sizes its intra-op pool to one thread: on a loaded 2-core machine that runs the step
+    1.3-1.7x more env-ticks per CPU second than the default pool (threads spinning for
+    work). `experiments.sweep`'s local backend runs one such process per core.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+CPU_FLAGS = ("--xla_cpu_prefer_vector_width=512",)
+_applied: tuple[str, ...] = ()
+
+
+def _has_avx512() -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return "avx512f" in line.split()
+    except OSError:
+        pass
+    return False
+
+
+def apply_default_flags() -> tuple[str, ...]:
+    """Set XLA_FLAGS to CPU_FLAGS when unset (see the module docstring); returns what was set."""
+    global _applied
+    if "XLA_FLAGS" in os.environ or os.environ.get("SENSORSEG_XLA_DEFAULTS", "1") == "0" or not _has_avx512():
+        return ()
+    os.environ["XLA_FLAGS"] = " ".join(CPU_FLAGS)
+    _applied = CPU_FLAGS
+    return _applied
+
+
+def applied_flags() -> tuple[str, ...]:
+    """The flags this package set (empty when the user's XLA_FLAGS, or none, are in force)."""
+    return _applied
+
+
+def cache_dir() -> Path | None:
+    value = os.environ.get("SENSORSEG_JAX_CACHE", "")
+    if value.lower() in ("off", "0", "none", "false"):
+        return None
+    return Path(value) if value else Path.home() / ".cache" / "sensorseg_jax" / "jax"
+
+
+def enable_compilation_cache(min_compile_seconds: float = 0.5) -> Path | None:
+    """Turn on JAX's persistent compilation cache (see the module docstring); returns its dir."""
+    import jax
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR") or jax.config.jax_compilation_cache_dir:
+        return Path(jax.config.jax_compilation_cache_dir or os.environ["JAX_COMPILATION_CACHE_DIR"])
+    path = cache_dir()
+    if path is None:
+        return None
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_seconds))
+    return path
+
+
+def pin_to_one_core(core: int | None = None) -> int | None:
+    """Restrict this process to one core (before JAX starts: XLA then runs one intra-op thread).
+
+    `core` indexes the cores this process may use (wrapping around); None: the first.
+    Returns the core's id, or None where affinity cannot be set (not Linux).
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    cores = sorted(os.sched_getaffinity(0))
+    chosen = cores[(core or 0) % len(cores)]
+    os.sched_setaffinity(0, {chosen})
+    return chosen
+
+
+__all__ = ["CPU_FLAGS", "apply_default_flags", "applied_flags", "enable_compilation_cache", "cache_dir",
+           "pin_to_one_core"]
