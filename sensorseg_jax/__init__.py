@@ -15,6 +15,12 @@ from sensorseg_jax import _gl_env  # noqa: E402
 
 _gl_env.guard()
 
+# Small Cholesky / triangular / LU factorisations as XLA ops on CPU: jaxlib 0.10's batched
+# LAPACK kernels can deadlock the CPU thread pool (see sensorseg_jax/linalg.py).
+from sensorseg_jax import linalg as _linalg  # noqa: E402
+
+_linalg.install()
+
 # brax.envs.get_environment("sensorseg_soccer") after `import sensorseg_jax`, without
 # importing brax here (the env registers itself when brax.envs is imported).
 from sensorseg_jax.envs import install_brax_registration as _install_brax_registration  # noqa: E402
