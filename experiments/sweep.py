@@ -2,7 +2,7 @@
 
     python -m experiments.sweep --experiment table1 --grid experiments/grids/table1_example.toml
         [--out DIR] [--smoke] [--seeds 0,1,2] [--backend local|ray] [--ray-address ADDR]
-        [--batch-size N] [--retry-failed] [--jax-cache DIR] [--no-progress]
+        [--batch-size N] [--workers N] [--retry-failed] [--jax-cache DIR] [--no-progress]
 
 The grid file is TOML (or JSON with the same structure); `sensorseg_jax.sweeps.grid`
 documents it: `seeds`, a `[base]` table of overrides for every point, `[[sweep]]`
@@ -46,7 +46,9 @@ import jax
 import numpy as np
 
 from experiments import table1 as T1
-from experiments.common import ArgumentParser, add_debug_flag, finish, out_dir, positive_float, positive_int, run_cli, seed_list
+from experiments.common import (ArgumentParser, add_debug_flag, finish, nonneg_int, out_dir, positive_float,
+                                positive_int, run_cli, seed_list)
+from sensorseg_jax._xla import enable_compilation_cache
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.methods import method1 as M
@@ -308,6 +310,9 @@ def parse_args(argv=None):
     p.add_argument("--backend", default="local", choices=("local", "ray"))
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local one)")
     p.add_argument("--ray-cpus", type=positive_float, default=1, help="CPUs Ray reserves per batch")
+    p.add_argument("--workers", type=nonneg_int, default=0,
+                   help="local backend: processes, each on one core with one XLA thread (0: one per core, "
+                        "1: batches in this process)")
     p.add_argument("--batch-size", type=positive_int, default=None, help="most points per vmapped batch (grid's by default)")
     p.add_argument("--retry-failed", action="store_true", help="rerun points recorded as failed")
     p.add_argument("--jax-cache", type=Path, default=None,
@@ -323,6 +328,8 @@ def main(argv=None) -> dict:
     if args.jax_cache:
         jax.config.update("jax_compilation_cache_dir", str(args.jax_cache))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    else:
+        enable_compilation_cache()   # the package default (SENSORSEG_JAX_CACHE; off to disable)
     seeds = args.seeds
     # The whole grid ([base], [smoke], every block) is checked before anything runs or is written.
     grid = load_grid(args.grid, seeds, smoke=args.smoke,
@@ -339,7 +346,7 @@ def main(argv=None) -> dict:
     counts = run_sweep(experiment, grid.points, out, backend=args.backend,
                        batch_size=args.batch_size or grid.batch_size, retry_failed=args.retry_failed,
                        progress=not args.no_progress, ray_address=args.ray_address, ray_num_cpus=args.ray_cpus,
-                       run_meta={"commit": meta["commit"], "smoke": args.smoke})
+                       workers=args.workers, run_meta={"commit": meta["commit"], "smoke": args.smoke})
     keys = set(counts.pop("keys"))
     records = [r for r in ResultStore(out).records() if r["key"] in keys]
     metrics = experiment.summary_metrics

@@ -21,6 +21,8 @@ import jax
 import numpy as np
 
 from experiments.common import base_parser, finish, nonneg_int, positive_int, run_cli
+from sensorseg_jax import timing as TM
+from sensorseg_jax._xla import enable_compilation_cache
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.learning.policy import EpsilonPolicy
@@ -96,17 +98,21 @@ def run_previous_work(scene, params, cfg: Table1Config, key, starts, val_starts,
     th = G.GridThresholds.thirds()
     policy_of = lambda q: with_epsilon(scene, G.GridQPolicy(thresholds=th, q=q), cfg.eval_epsilon)  # noqa: E731
     validate = lambda pol: ev.evaluate(scene, params, val_starts, pol)["success_rate"]  # noqa: E731
-    q, log = QL.train(scene, params, lambda o: G.grid_state(th, o), G.NUM_STATES, policy_of,
-                      cfg.previous_work, key, validate, progress, easiness=G.easiness)
-    result = ev.evaluate(scene, params, starts, policy_of(q))
+    with TM.phase("q_learning"):
+        q, log = QL.train(scene, params, lambda o: G.grid_state(th, o), G.NUM_STATES, policy_of,
+                          cfg.previous_work, key, validate, progress, easiness=G.easiness)
+    with TM.phase("evaluation"):
+        result = ev.evaluate(scene, params, starts, policy_of(q))
     return {"num_states": G.NUM_OBSERVED_STATES, "num_states_with_lost": G.NUM_STATES,
             "search_ticks": log["search_ticks"], **result, "learning": log}
 
 
 def run_method1(scene, params, m1cfg: M.Method1Config, key, starts, progress, eval_epsilon: float = 0.0):
-    built = M.build(scene, params, m1cfg, key, progress)
-    summary = M.summary(scene, m1cfg, built)
-    result = ev.evaluate(scene, params, starts, with_epsilon(scene, built.policy, eval_epsilon))
+    with TM.phase("construction"):
+        built = M.build(scene, params, m1cfg, key, progress)
+        summary = M.summary(scene, m1cfg, built)
+    with TM.phase("evaluation"):
+        result = ev.evaluate(scene, params, starts, with_epsilon(scene, built.policy, eval_epsilon))
     return {"num_states": summary["num_states"], "search_ticks": summary["search_ticks"], **result,
             "construction": {k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")}}
 
@@ -128,11 +134,13 @@ def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progr
 
         def compute(method=method, key=key):
             t0 = time.perf_counter()
-            if method == "previous_work":
-                row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
-            else:
-                row = run_method1(scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon)
-            return {"method": method, **row, "wall_seconds": time.perf_counter() - t0, "starts_digest": digest}
+            with TM.PhaseTimer() as timer:   # timing: compile vs run seconds, per phase
+                if method == "previous_work":
+                    row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
+                else:
+                    row = run_method1(scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon)
+            return {"method": method, **row, "wall_seconds": time.perf_counter() - t0, "starts_digest": digest,
+                    "timing": timer.summary()}
 
         rows.append(load_or_run(out / "rows" / f"{method}.json", {"method": method, "cfg": cfg, "seed": seed},
                                 compute, fresh))
@@ -167,6 +175,8 @@ def main(argv=None):
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = parser.parse_args(argv)
     started = time.perf_counter()
+    cache = enable_compilation_cache()   # SENSORSEG_JAX_CACHE=off disables it
+    TM.compile_totals()   # from here on, compile seconds are recorded (results.json `compile_seconds`)
     cfg = Table1Config.smoke(args.scene) if args.smoke else Table1Config(scene=args.scene)
     if args.trials is not None:
         cfg = dataclasses.replace(cfg, trials=args.trials)
@@ -178,7 +188,8 @@ def main(argv=None):
     table1_figure(rows, PAPER, args.out / "table1.png")
     total = time.perf_counter() - started
     payload = {"rows": rows, "paper": PAPER, "config": cfg, "seed": args.seed, "smoke": args.smoke,
-               "total_wall_seconds": total}
+               "total_wall_seconds": total, "compilation_cache": None if cache is None else str(cache),
+               "compile_seconds": TM.compile_seconds_between(0.0, time.time())}
     path = finish(args.out, payload, started)
     meta = json.loads(path.read_text())
     (args.out / "table1.md").write_text(markdown(rows, f"Scene `{cfg.scene}`, seed {args.seed}, {cfg.trials} trials "

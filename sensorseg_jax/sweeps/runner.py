@@ -14,8 +14,16 @@
    missing records are written (existing records are never rewritten).
 4. A batch that raises is rerun one point at a time, so a config that raises is
    recorded as failed (error and traceback) and its batch-mates still finish.
-Records are written by this process, as batches finish (with Ray, in completion
-order); a kill loses at most the batches in flight. On Ray, a batch whose worker or
+Records are written by this process, as batches finish (with Ray or local workers, in
+completion order); a kill loses at most the batches in flight.
+
+Local backend, `workers`: 1 runs the batches in this process, one after another (XLA
+uses every core for each). N > 1 runs them in N spawned processes, each pinned to one
+core with one XLA thread (`sensorseg_jax._xla.pin_to_one_core`): on the 2-core CPU this
+layout ran the paper step 1.3-1.7x more env-ticks per CPU second than one process
+with XLA's default thread pool (README "Performance"). `workers=0`: one per available
+core, at most one per batch. A worker that dies loses its batch (not recorded, the
+next run retries it), like a lost Ray worker. On Ray, a batch whose worker or
 node is lost (after Ray's own task retries) is not recorded: the next run retries it.
 """
 from __future__ import annotations
@@ -164,7 +172,8 @@ def _finished(record: dict | None, retry_failed: bool) -> bool:
 
 def run_sweep(experiment: Experiment, points: Sequence[Point], out, *, backend: str = "local",
               batch_size: int | None = None, retry_failed: bool = False, progress: bool = True,
-              ray_address: str | None = None, ray_num_cpus: float = 1, run_meta: dict | None = None) -> dict:
+              ray_address: str | None = None, ray_num_cpus: float = 1, run_meta: dict | None = None,
+              workers: int = 1) -> dict:
     """Run every point not yet recorded under `out`; returns counts and the points' record keys."""
     from tqdm.auto import tqdm
 
@@ -209,16 +218,66 @@ def run_sweep(experiment: Experiment, points: Sequence[Point], out, *, backend: 
         bar.write(f"batch {batch.index} lost ({type(exc).__name__}: {exc}); rerun the sweep to retry it")
 
     try:
-        if backend == "local":
+        n_workers = local_workers(workers, len(todo)) if backend == "local" else 0
+        if backend == "local" and n_workers <= 1:
             for batch, pending in todo:
                 record(batch, pending, execute_batch(experiment, [t.config for t in batch.tasks],
                                                      [t.point.seed for t in batch.tasks]))
+        elif backend == "local":
+            _run_on_workers(experiment, todo, record, lost, n_workers)
         else:
             _run_on_ray(experiment, todo, record, lost, ray_address, ray_num_cpus)
     finally:
         bar.close()
     counts["keys"] = [t.key for b in batches for t in b.tasks] + [t.key for t in unresolved]
     return counts
+
+
+def local_workers(workers: int, num_batches: int) -> int:
+    """How many processes the local backend runs: `workers`, or with 0 one per available core."""
+    if workers < 0:
+        raise ValueError(f"workers={workers} must be >= 0")
+    if workers == 0:
+        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(workers, num_batches))
+
+
+def _worker_init(counter, jax_cache):
+    """In a fresh worker process, before JAX starts: one core (one XLA thread), the parent's cache."""
+    from sensorseg_jax import _xla
+
+    with counter.get_lock():
+        index = counter.value
+        counter.value += 1
+    _xla.pin_to_one_core(index)
+    if jax_cache:
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", jax_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def _run_on_workers(experiment, todo, record, lost, n_workers: int):
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    import jax
+
+    ctx = mp.get_context("spawn")   # no fork of a process whose XLA runtime has threads
+    counter = ctx.Value("i", 0)
+    cache = jax.config.jax_compilation_cache_dir
+    with ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_worker_init,
+                             initargs=(counter, cache)) as pool:
+        futures = {pool.submit(execute_batch, experiment, [t.config for t in b.tasks],
+                               [t.point.seed for t in b.tasks]): (b, p) for b, p in todo}
+        for future in as_completed(futures):
+            batch, pending = futures[future]
+            try:
+                outcomes = future.result()
+            except Exception as exc:  # noqa: BLE001 - a dead worker (config errors never get here)
+                lost(batch, pending, exc)
+                continue
+            record(batch, pending, outcomes)
 
 
 def _run_on_ray(experiment, todo, record, lost, address, num_cpus):
