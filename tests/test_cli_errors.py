@@ -183,3 +183,18 @@ def test_python_m_end_to_end_exit_2_and_debug_traceback(tmp_path):
     run = subprocess.run(base + ["--debug"], cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=300)
     assert run.returncode == 1 and "Traceback" in run.stderr and "ParamError" in run.stderr, run.stderr
     assert not out.exists()
+
+
+def test_every_cli_module_goes_through_run_cli_and_is_covered_here():
+    """A new `python -m` entry point must use run_cli (and get its bad-input cases above)."""
+    clis = {}
+    for folder in ("experiments", "benchmarks"):
+        for path in sorted((ROOT / folder).glob("*.py")):
+            text = path.read_text()
+            if 'if __name__ == "__main__":' in text:
+                clis[f"{folder}.{path.stem}"] = text.split('if __name__ == "__main__":', 1)[1]
+    assert "experiments.table1" in clis and "experiments.sweep" in clis
+    missing = [m for m, tail in clis.items() if "run_cli(" not in tail]
+    assert not missing, f"these CLIs do not call run_cli in their __main__ block: {missing}"
+    uncovered = sorted(set(clis) - set(COUNT_CASES) - {"experiments.sweep"})
+    assert not uncovered, f"no bad-input cases in tests/test_cli_errors.py for {uncovered}"
