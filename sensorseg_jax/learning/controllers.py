@@ -299,18 +299,25 @@ class ObservationController(Policy):
         kicked away or the estimate drifted); then the robot turns on the spot towards
         the side it lost the ball to (`Obs.side`) until it sees it again.
     With a trusted ball estimate it runs `soccer_law` (phases approach / face / push).
+
+    memory=False is the same law without any of that memory: each tick's picture is
+    the current sighting alone; with the ball out of view it turns towards the ball's
+    lost side, with the goal out of view towards the goal's, and it does not keep the
+    push phase (what a reactive controller, or a state space over x1..x5 and the lost
+    sides, has to work with).
     """
 
     params: object
     wheel_table: jnp.ndarray
     law: LawConfig = LawConfig()
     delayed: bool = static(True)      # sightings are one tick old (params.image_delay_ticks == 1)
+    memory: bool = static(True)
 
     @staticmethod
-    def for_scene(scene, params, law: LawConfig = LawConfig()):
+    def for_scene(scene, params, law: LawConfig = LawConfig(), memory: bool = True):
         check_primitives(scene)
         return ObservationController(params=params, wheel_table=jnp.asarray(scene.wheel_table), law=law,
-                                     delayed=bool(int(params.image_delay_ticks) > 0))
+                                     delayed=bool(int(params.image_delay_ticks) > 0), memory=memory)
 
     def init(self, obs: Obs):
         zero2 = jnp.zeros(2, jnp.float32)
@@ -320,6 +327,8 @@ class ObservationController(Policy):
                       wheels=zero2, motion=jnp.zeros(3, jnp.float32), pushing=jnp.bool_(False)), jnp.bool_(False)
 
     def act(self, carry, obs: Obs, key):
+        if not self.memory:
+            return self._act_memoryless(carry, obs)
         b, goal_exact = carry
         p = self.params
         seen = (lambda q: _move(q, b.motion)) if self.delayed else (lambda q: q)
@@ -342,6 +351,15 @@ class ObservationController(Policy):
         new = Belief(ball=_move(ball, motion), ball_ok=ball_ok, post_l=_move(post_l, motion),
                      post_r=_move(post_r, motion), wheels=wheels, motion=motion, pushing=pushing)
         return prim, (new, goal_exact)
+
+    def _act_memoryless(self, carry, obs: Obs):
+        p = self.params
+        ball = ball_from_obs(obs, p)
+        post_l, post_r, _ = goal_from_obs(obs, p)
+        law_prim, _ = soccer_law(ball, post_l, post_r, jnp.bool_(False), p, self.law)
+        turn = lambda side: jnp.where(side < 0, SPIN_LEFT, SPIN_RIGHT)  # noqa: E731
+        prim = jnp.where(~obs.visible[0], turn(obs.side[0]), jnp.where(~obs.visible[1], turn(obs.side[1]), law_prim))
+        return prim.astype(jnp.int32), carry
 
 
 def oracle_for_scene(scene, params, law: LawConfig = LawConfig()) -> OracleController:
