@@ -22,6 +22,7 @@ reuses it (so a killed run resumes), `--fresh` recomputes everything.
 """
 from __future__ import annotations
 
+import argparse
 import ast
 import dataclasses
 import json
@@ -31,7 +32,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments.common import base_parser, finish
+from experiments.common import base_parser, finish, positive_int, run_cli
 from sensorseg_jax.learning import controllers as C
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
@@ -39,8 +40,9 @@ from sensorseg_jax.learning.policy import RepeatPrimitive
 from sensorseg_jax.methods import fine_grid as FG
 from sensorseg_jax.params import ParamError
 from sensorseg_jax.results import load_or_run
-from sensorseg_jax.scenes import make_scene, scene_names
+from sensorseg_jax.scenes import make_scene
 
+CEILING_SCENES = ("paper",)   # scenes whose world and kinematics the controllers know
 RUNGS = ("oracle", "observation_controller", "observation_memoryless", "fine_grid_q", "repeat_forward")
 TAXONOMY = ("goal", "ball_out", "robot_out", "timeout_loop", "timeout_stuck", "timeout_other")
 # Table 1 of the paper, drawn as reference lines (success from 5000 trials).
@@ -92,6 +94,23 @@ def scene_params(scene, overrides):
         else:
             params = params.replace(**{head: value})
     return params.validate() if hasattr(params, "validate") else params
+
+
+def levels_type(text: str) -> int:
+    """argparse type: levels per feature, an int >= 2."""
+    value = positive_int(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"{value} must be an int >= 2")
+    return value
+
+
+def rungs_type(text: str) -> tuple:
+    """argparse type: comma-separated rung names."""
+    names = tuple(r.strip() for r in text.split(",") if r.strip())
+    unknown = [n for n in names if n not in RUNGS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"{text!r}: rungs are {', '.join(RUNGS)}")
+    return names
 
 
 def parse_param(text: str):
@@ -226,19 +245,19 @@ def markdown(rungs, meta: str) -> str:
 
 def main(argv=None):
     parser = base_parser("ceiling", __doc__.split("\n\n")[0])
-    parser.add_argument("--scene", default="paper",
-                        help=f"scene engine, one of {', '.join(scene_names())} (the oracle needs the paper "
-                             "scene's world: robot_xy, theta, ball_xy)")
-    parser.add_argument("--trials", type=int, default=None,
+    parser.add_argument("--scene", default="paper", choices=CEILING_SCENES,
+                        help="scene engine: the oracle reads the true poses from the paper scene's world "
+                             "(robot_xy, theta, ball_xy), the observation controller its kinematics")
+    parser.add_argument("--trials", type=positive_int, default=None,
                         help="evaluation trials per rung, the Table 1 starts (default 5000; 200 with --smoke)")
-    parser.add_argument("--levels", type=int, default=None, help="fine grid: levels per feature (default 6; 4 with --smoke)")
-    parser.add_argument("--q-budget", type=int, default=None, metavar="TICKS",
+    parser.add_argument("--levels", type=levels_type, default=None, help="fine grid: levels per feature (default 6; 4 with --smoke)")
+    parser.add_argument("--q-budget", type=positive_int, default=None, metavar="TICKS",
                         help="fine grid Q-learning: most env-ticks of learning (default 150M; it may stop "
                              "earlier when validation success stalls)")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                         help="override a scene param (repeatable), e.g. --param walls=True "
                              "--param ball_decay_period=1.0 --param camera.fov_deg=65")
-    parser.add_argument("--rungs", default=",".join(RUNGS),
+    parser.add_argument("--rungs", type=rungs_type, default=RUNGS,
                         help="comma-separated rungs to run (for probes; results.json lists only these)")
     parser.add_argument("--fresh", action="store_true", help="recompute rungs even if saved ones match")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress output")
@@ -253,11 +272,9 @@ def main(argv=None):
         cfg = dataclasses.replace(cfg, fine_grid_q=cfg.fine_grid_q.replace(budget_ticks=args.q_budget))
     if args.param:
         cfg = dataclasses.replace(cfg, params=tuple(parse_param(p) for p in args.param))
-    only = tuple(r.strip() for r in args.rungs.split(",") if r.strip())
-    unknown = sorted(set(only) - set(RUNGS))
-    if unknown:
-        parser.error(f"unknown rungs {unknown}; known: {', '.join(RUNGS)}")
-    rungs = run_rungs(cfg, args.seed, args.out, args.fresh, not args.no_progress, only)
+    scene_params(make_scene(cfg.scene), cfg.params)   # a bad --param fails here, before anything runs
+    cfg.fine_grid_q.validate()
+    rungs = run_rungs(cfg, args.seed, args.out, args.fresh, not args.no_progress, args.rungs)
     args.out.mkdir(parents=True, exist_ok=True)
     total = time.perf_counter() - started
     payload = {"rungs": rungs, "config": cfg, "seed": args.seed, "smoke": args.smoke,
@@ -281,4 +298,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -68,6 +68,13 @@ def _check(module: str, result: dict, expect: str) -> None:
 # (module, [(extra argv, expected text of the error line)]): every CLI gets a bad --seed and an
 # unwritable --out; then its own count, range and choice flags.
 COUNT_CASES = {
+    "experiments.ceiling": [(["--trials", "0"], "argument --trials: 0 must be an int >= 1"),
+                            (["--scene", "mjx"], "argument --scene: invalid choice: 'mjx'"),
+                            (["--levels", "1"], "argument --levels: 1 must be an int >= 2"),
+                            (["--q-budget", "-3"], "argument --q-budget: -3 must be an int >= 1"),
+                            (["--rungs", "oracle,nosuch"], "argument --rungs: 'oracle,nosuch': rungs are"),
+                            (["--param", "no_such=1"], "--param no_such: SoccerParams has no field 'no_such'"),
+                            (["--param", "ball_decay=2"], "ball_decay=2 must be in [0, 1]")],
     "experiments.table1": [(["--trials", "-5"], "argument --trials: -5 must be an int >= 1"),
                            (["--trials", "0"], "argument --trials: 0 must be an int >= 1"),
                            (["--scene", "nosuch"], "argument --scene: invalid choice: 'nosuch' (choose from"),
