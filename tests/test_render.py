@@ -175,8 +175,11 @@ def test_without_osmesa_the_probe_fails_cleanly_and_the_camera_tests_skip(tmp_pa
     import os
     import subprocess
     import sys
+    from pathlib import Path
 
-    env = {**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa"}
+    root = str(Path(__file__).resolve().parents[1])   # this checkout's package, wherever the cwd
+    env = {**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa",
+           "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
     probe = _NO_OSMESA + """
 from sensorseg_jax.sensing import render
 reason = render.gl_unavailable()
