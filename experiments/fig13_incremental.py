@@ -19,7 +19,7 @@ from experiments.common import base_parser, finish, nonneg_int, positive_float, 
 from sensorseg_jax.learning.evaluation import evaluate, make_starts
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.plotting.states import state_map_figure
-from sensorseg_jax.scenes import TIMEOUT, make_scene, scene_names
+from sensorseg_jax.scenes import BALL_OUT, EVENT_NAMES, GOAL, ROBOT_OUT, TIMEOUT, make_scene, scene_names
 from sensorseg_jax.sensing.obs import Obs
 
 NAME = "fig13_incremental"
@@ -59,6 +59,10 @@ def add_method2_args(parser):
     parser.add_argument("--failure-value", default=d.failure_value, choices=m2.FAILURE_VALUES,
                         help="Q target of the action that ended in a failure: -0.1 once ('once') or "
                              "-0.1 for ever, -0.1 / (1 - gamma) ('forever')")
+    parser.add_argument("--outcome-label", default=d.outcome_label, choices=m2.OUTCOME_LABELS,
+                        help="policy B's 'desirable or undesirable result' of an action: whether that action "
+                             "itself ended in the goal ('action'), whether its trial did ('trial'), or whether "
+                             "it led to a state of higher value max_a Q, or the goal ('value')")
     parser.add_argument("--gamma", type=float, default=d.gamma, help="discount factor of Q-learning")
     parser.add_argument("--max-action-ticks", type=positive_int, default=d.max_action_ticks,
                         help="cap on one action's length in ticks (an action lasts until the state "
@@ -83,7 +87,7 @@ def build_config(args) -> m2.Method2Config:
     cfg = m2.Method2Config(num_trials=args.trials, action_set=args.action_set,
                            data_capacity=args.data_capacity, region_capacity=args.region_capacity,
                            reward_on=args.reward_on, failure_value=args.failure_value, gamma=args.gamma,
-                           max_action_ticks=args.max_action_ticks)
+                           max_action_ticks=args.max_action_ticks, outcome_label=args.outcome_label)
     if args.smoke:
         cfg = cfg.replace(data_capacity=min(args.data_capacity, 512), region_capacity=min(args.region_capacity, 16),
                           max_splits=4)
@@ -153,6 +157,12 @@ def headline(success, window=HEADLINE_WINDOW) -> dict:
     return {"success_last20_mean": float(rate[lo:hi].mean()) if hi > lo else None, "trials": [lo + 1, hi]}
 
 
+def learning_ends(events) -> dict:
+    """How the given learning trials ended (goal, ball out, robot out, time-out)."""
+    events = np.asarray(events)
+    return {EVENT_NAMES[e]: int((events == e).sum()) for e in (GOAL, BALL_OUT, ROBOT_OUT, TIMEOUT)}
+
+
 def per_trial_payload(metrics) -> dict:
     return {
         "trials": int(len(metrics.success)),
@@ -160,6 +170,7 @@ def per_trial_payload(metrics) -> dict:
         "success_last20": [round(float(v), 4) for v in last20_rate(metrics.success)],
         "success_last20_count": last20(metrics.success).tolist(),
         "headline": headline(metrics.success),
+        "learning_ends_last_110": learning_ends(metrics.event[-110:]),
         "num_states": metrics.num_states.tolist(),
         "num_observed_states": metrics.num_observed_states.tolist(),
         "num_data_per_trial": metrics.num_data.tolist(),
@@ -292,52 +303,58 @@ def trace_policy(scene, params, starts, policy, seed: int = 0):
     return [np.asarray(a) for a in jax.jit(jax.vmap(one))(starts, keys)]
 
 
+def _period(seq, max_period: int = 6, reps: int = 3):
+    """Smallest p <= max_period with the last reps * p items of seq repeating with period p, else None."""
+    for p in range(1, max_period + 1):
+        tail = seq[-reps * p:]
+        if len(tail) == reps * p and all(tail[k] == tail[k - p] for k in range(p, len(tail))):
+            return p
+    return None
+
+
 def timeout_diagnosis(scene, params, policy, num_trials: int, seed: int, top: int = 6) -> dict:
-    """Why greedy trials time out: each timed-out trial's second half (its last `trial_ticks` / 2
-    ticks) is read as a sequence of actions. 'stuck': one state throughout (the action ends by the
-    cap and is chosen again); 'two-state loop': it alternates between two states; 'wander': three or
-    more. For the loops, the commonest (state, action) pairs and how long each action lasted."""
+    """Why greedy trials time out. Each timed-out trial's second half (its last `trial_ticks` / 2
+    ticks) is read as its sequence of actions, (state, action) pairs. 'cycle': the last actions
+    repeat with a period of 1 to 6 actions (period 1: one state, its action ends by the cap and is
+    chosen again; period 2: two states, each action leading back to the other); 'wander': no short
+    period. Per cycle, the states and actions (the commonest are listed), ticks per action, and
+    how much of it had ball and goal in view."""
     if num_trials <= 0:
         return None
     starts = make_starts(scene, params, num_trials, seed)
     state, action, new, visible, prim, event = trace_policy(scene, params, starts, policy, seed)
     T = state.shape[1]
-    final = np.array([e[e != 0][0] if np.any(e != 0) else 0 for e in event])
-    timed_out = np.nonzero(final == TIMEOUT)[0]
-    kinds, loops = {"stuck": 0, "two_state_loop": 0, "wander": 0}, {}
+    timed_out = np.nonzero(event[:, -1] == TIMEOUT)[0]
     names = scene.primitive_names
     R, M = policy.target_ok.shape[0], policy.num_primitives
 
     def action_name(a, p):
-        return names[p] if R <= a < R + M else (f"{names[p]} by Eq. (3) goal" if a == R + M else f"to state {a}")
+        return names[p] if R <= a < R + M else (f"{names[p]} (Eq. 3, goal view)" if a == R + M else f"to state {a}")
 
-    lengths, seen_both = [], []
+    periods, loops, lengths, in_view, n_states = {}, {}, [], [], []
     for i in timed_out:
         half = slice(T // 2, T)
         st, ac, nw, pr = state[i, half], action[i, half], new[i, half], prim[i, half]
-        visited = np.unique(st)
-        if visited.size == 1:
-            kinds["stuck"] += 1
-            key = (int(visited[0]), action_name(int(ac[-1]), int(pr[-1])))
-        elif visited.size == 2:
-            kinds["two_state_loop"] += 1
-            starts_at = np.nonzero(nw)[0]
-            pairs = sorted({(int(st[j]), action_name(int(ac[j]), int(pr[j]))) for j in starts_at[-4:]})
-            key = tuple(pairs)
-        else:
-            kinds["wander"] += 1
+        at = np.nonzero(nw)[0]
+        seq = [(int(st[j]), action_name(int(ac[j]), int(pr[j]))) for j in at]
+        n_states.append(int(np.unique(st).size))
+        p = _period(seq)
+        periods[str(p or "wander")] = periods.get(str(p or "wander"), 0) + 1
+        if p is None:
             continue
-        loops[str(key)] = loops.get(str(key), 0) + 1
-        n_actions = int(nw.sum())
-        lengths.append((T - T // 2) / max(n_actions, 1))
-        seen_both.append(float(np.mean(np.all(visible[i, half], -1))))
+        key = " -> ".join(f"s{a}:{b}" for a, b in sorted(set(seq[-p:])))
+        loops[key] = loops.get(key, 0) + 1
+        lengths.append((T - T // 2) / max(len(seq), 1))
+        in_view.append(float(np.mean(np.all(visible[i, half], -1))))
     n = max(len(timed_out), 1)
+    cyc = sum(v for k, v in periods.items() if k != "wander")
     return {
         "trials": int(num_trials), "timeouts": int(len(timed_out)),
-        "kinds": kinds, "kinds_share": {k: v / n for k, v in kinds.items()},
-        "ticks_per_action_in_loops": float(np.mean(lengths)) if lengths else None,
-        "share_of_loop_ticks_with_ball_and_goal_in_view": float(np.mean(seen_both)) if seen_both else None,
-        "commonest_loops": sorted(loops.items(), key=lambda kv: -kv[1])[:top],
+        "cycle_share": cyc / n, "period_counts": dict(sorted(periods.items())),
+        "mean_states_in_second_half": float(np.mean(n_states)) if n_states else None,
+        "ticks_per_action_in_cycles": float(np.mean(lengths)) if lengths else None,
+        "share_of_cycle_ticks_with_ball_and_goal_in_view": float(np.mean(in_view)) if in_view else None,
+        "commonest_cycles": sorted(loops.items(), key=lambda kv: -kv[1])[:top],
     }
 
 

@@ -69,7 +69,7 @@ def parse(argv=None):
 def method2_config(args) -> m2.Method2Config:
     cfg = m2.Method2Config(num_trials=args.trials, eps=args.eps, action_set=args.action_set,
                            reward_on=args.reward_on, failure_value=args.failure_value, gamma=args.gamma,
-                           max_action_ticks=args.max_action_ticks)
+                           max_action_ticks=args.max_action_ticks, outcome_label=args.outcome_label)
     if args.smoke:
         cfg = cfg.replace(data_capacity=512, region_capacity=16, max_splits=4)
     return cfg.validate()

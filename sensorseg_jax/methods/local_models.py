@@ -114,11 +114,12 @@ def add_datum(data: DataSet, s, sdot, m, region, observed, tag, eps, beta, enabl
     return new, jnp.where(touched, k, -1).astype(jnp.int32)
 
 
-def label_outcome(data: DataSet, tag, goal, enabled=True) -> DataSet:
+def label_outcome(data: DataSet, tag, goal, enabled=True, first_tag=None) -> DataSet:
     """Policy B bookkeeping: the action `tag` ended in the goal (or not); mark its data.
+    With `first_tag`: the actions first_tag..tag (a whole trial) ended in the goal (or not).
     (A `cond`, so that one learner skips the pass over the data when nothing ended.)"""
     def mark(d):
-        hit = d.valid & (d.tag == tag)
+        hit = d.valid & ((d.tag == tag) if first_tag is None else ((d.tag >= first_tag) & (d.tag <= tag)))
         g = jnp.asarray(goal, jnp.float32)
         return d.replace(goal=d.goal + hit * g, other=d.other + hit * (1.0 - g))
 

@@ -66,6 +66,7 @@ ON_FULL = ("evict", "error")
 ACTION_SETS = ("targets", "primitives", "goal")
 REWARD_ON = ("action", "failure", "failure_timeout")
 FAILURE_VALUES = ("forever", "once")
+OUTCOME_LABELS = ("action", "trial", "value")
 
 
 class CapacityError(RuntimeError):
@@ -87,6 +88,7 @@ class Method2Config:
     reward_step: float = -0.1     # the paper's "-0.1 otherwise"; where it is paid: `reward_on`
     reward_on: str = static("action")  # "action" | "failure" | "failure_timeout" (module docstring)
     failure_value: str = static("forever")  # "forever": -0.1 / (1 - gamma); "once": -0.1
+    outcome_label: str = static("action")  # policy B's "result": "action" | "trial" | "value" (docstring)
     max_action_ticks: int = 60    # an action that has not left its state by then ends (~2 s)
     replan: bool = True           # Eq. (3) every tick; False: once per action, then repeated
     data_capacity: int = static(6144)
@@ -105,6 +107,8 @@ class Method2Config:
             raise ParamError(f"reward_on={self.reward_on!r} must be one of {REWARD_ON}")
         if self.failure_value not in FAILURE_VALUES:
             raise ParamError(f"failure_value={self.failure_value!r} must be one of {FAILURE_VALUES}")
+        if self.outcome_label not in OUTCOME_LABELS:
+            raise ParamError(f"outcome_label={self.outcome_label!r} must be one of {OUTCOME_LABELS}")
         if self.on_full not in ON_FULL:
             raise ParamError(f"on_full={self.on_full!r} must be one of {ON_FULL}")
         for name in ("data_capacity", "region_capacity", "num_trials", "max_splits", "kmeans_iters"):
@@ -354,9 +358,10 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
         enc = lambda o: encode(o, scale, objects, cfg.lost_value)  # noqa: E731
         k_reset, k_loop = jax.random.split(key)
         s0 = scene.reset(k_reset, p)
+        first_id = L.action_id  # the trial's first action (policy B with outcome_label="trial")
 
         def body(c):
-            st, cur_r, cur_a, a_ticks, first, prev_prim, last_seen, L, k = c
+            st, cur_r, cur_a, cur_v, a_ticks, first, prev_prim, last_seen, L, k = c
             k, k_act = jax.random.split(k)
             z = enc(st.obs)
             last_seen = jnp.where(st.obs.observed, z, last_seen)
@@ -367,11 +372,17 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             finish = changed & ~first
             Q = _q_update(L.Q, cur_r, cur_a, step_reward(cfg) + cfg.gamma * masked_max(L.Q[r], mask),
                           cfg.alpha, finish)
-            data = lm.label_outcome(L.data, L.action_id, 0.0, finish)
+            # Policy B's label of the action that just ended (outcome_label): "action" and "value"
+            # label every action, "trial" only the whole trial at its end.
+            per_action = cfg.outcome_label != "trial"
+            v_next = masked_max(L.Q[r], mask)
+            desirable = (v_next > cur_v).astype(jnp.float32) if cfg.outcome_label == "value" else 0.0
+            data = lm.label_outcome(L.data, L.action_id, desirable, finish & per_action)
             act_id = L.action_id + finish
             a_new = epsilon_greedy(Q[r], mask, k_act, cfg.explore)
             cur_a = jnp.where(changed, a_new, cur_a)
             cur_r = jnp.where(changed, r, cur_r)
+            cur_v = jnp.where(changed, masked_max(Q[r], mask), cur_v)
             a_ticks = jnp.where(changed, 0, a_ticks)
             prim = jnp.where(changed | cfg.replan,
                              primitive_for(cur_a, r, z, L.models, L.targets, L.goal_view), prev_prim)
@@ -391,15 +402,15 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
                 return _q_update(Q, cur_r, cur_a, target, cfg.alpha, True)
 
             Q = jax.lax.cond(done, terminal, lambda Q: Q, Q)
-            data = lm.label_outcome(data, act_id, goal, done)
+            data = lm.label_outcome(data, act_id, goal, done, None if per_action else first_id)
             # The goal view: running mean of the last observed vector before each goal.
             n_g = L.goal_count + goal
             gv = jnp.where(goal, L.goal_view + (last_seen - L.goal_view) / jnp.maximum(n_g, 1.0),
                            L.goal_view)
             L = L.replace(data=data, Q=Q, action_id=act_id + done, goal_view=gv, goal_count=n_g)
-            return nst, cur_r, cur_a, a_ticks + 1, jnp.bool_(False), prim, last_seen, L, k
+            return nst, cur_r, cur_a, cur_v, a_ticks + 1, jnp.bool_(False), prim, last_seen, L, k
 
-        init = (s0, jnp.int32(0), jnp.int32(0), jnp.int32(0), jnp.bool_(True), jnp.int32(0),
+        init = (s0, jnp.int32(0), jnp.int32(0), jnp.float32(0.0), jnp.int32(0), jnp.bool_(True), jnp.int32(0),
                 jnp.zeros(d), L, k_loop)
         final, *_, L, _ = jax.lax.while_loop(lambda c: c[0].event == RUNNING, body, init)
         return final, L
@@ -511,8 +522,9 @@ class Method2Policy(Policy):
         changed = (r != carry.state) | (carry.ticks >= self.max_action_ticks)
         mask = action_mask(self.action_set, self.targets, self.target_ok, r, z, obs.observed,
                            self.goal_count > 0, self.num_primitives, self.num_neighbours)
+        # Ties broken at random, as the learner's own greedy choice does (epsilon_greedy).
         a = jnp.where(changed, jnp.where(self.explore > 0, epsilon_greedy(self.Q[r], mask, key, self.explore),
-                                         greedy(self.Q[r], mask)), carry.action)
+                                         greedy(self.Q[r], mask, key)), carry.action)
         prim = jnp.where(changed | self.replan,
                          primitive_for(a, r, z, self.models, self.targets, self.goal_view), carry.primitive)
         return prim, M2Carry(state=r, action=a, ticks=jnp.where(changed, 1, carry.ticks + 1),
