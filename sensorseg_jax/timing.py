@@ -3,14 +3,15 @@
     with PhaseTimer() as timer:            # e.g. one Table 1 row
         with phase("construction"): ...
         with phase("evaluation"): ...
-    timer.summary()   # {"wall_s", "compile_s", "trace_s", "lower_s", "backend_compile_s",
-                      #  "cache_hits", "phases": {name: {"wall_s", "compile_s", "run_s"}, ...}}
+    timer.summary()   # {"wall_s", "cpu_s", "compile_s", "run_s", "trace_s", "lower_s", "backend_compile_s",
+                      #  "cache_hits", "phases": {name: {"wall_s", "cpu_s", "compile_s", "run_s"}, ...}}
 
 Compile seconds come from JAX's own monitoring events (tracing to a jaxpr, lowering to
 MLIR, XLA compilation or the persistent cache's retrieval), recorded by listeners
 registered on first use: nothing in the timed code changes. `compile_s` is the union of
 those events' time spans (a jit traced inside another's trace counts once); the
-per-event sums may overlap. `run_s` is wall minus compile. `phase` outside an active timer does nothing. Timers nest (an inner phase
+per-event sums may overlap. `run_s` is wall minus compile; `cpu_s` is this process's CPU
+time (all threads), steadier than wall on a shared machine. `phase` outside an active timer does nothing. Timers nest (an inner phase
 counts in every enclosing timer's phase of that name).
 """
 from __future__ import annotations
@@ -81,18 +82,21 @@ class PhaseTimer:
 
     def __enter__(self):
         self._t0, self._c0, self._e0 = time.perf_counter(), compile_totals(), time.time()
+        self._p0 = time.process_time()
         _active.append(self)
         return self
 
     def __exit__(self, *exc):
         self._wall = time.perf_counter() - self._t0
+        self._cpu = time.process_time() - self._p0
         self._c1, self._e1 = compile_totals(), time.time()
         _active.remove(self)
         return False
 
-    def _add(self, name, wall, compile_s):
-        p = self.phases.setdefault(name, {"wall_s": 0.0, "compile_s": 0.0})
+    def _add(self, name, wall, cpu, compile_s):
+        p = self.phases.setdefault(name, {"wall_s": 0.0, "cpu_s": 0.0, "compile_s": 0.0})
         p["wall_s"] += wall
+        p["cpu_s"] += cpu
         p["compile_s"] += compile_s
 
     def summary(self) -> dict:
@@ -101,7 +105,8 @@ class PhaseTimer:
         comp = compile_seconds_between(self._e0, getattr(self, "_e1", None) or time.time())
         d = {k: c1[k] - self._c0[k] for k in _totals}
         phases = {name: {**p, "run_s": p["wall_s"] - p["compile_s"]} for name, p in self.phases.items()}
-        return {"wall_s": wall, "compile_s": comp, "run_s": wall - comp, **d, "phases": phases}
+        cpu = getattr(self, "_cpu", None) or time.process_time() - self._p0
+        return {"wall_s": wall, "cpu_s": cpu, "compile_s": comp, "run_s": wall - comp, **d, "phases": phases}
 
 
 @contextlib.contextmanager
@@ -111,13 +116,14 @@ def phase(name: str):
         yield
         return
     _install()
-    t0, e0 = time.perf_counter(), time.time()
+    t0, e0, p0 = time.perf_counter(), time.time(), time.process_time()
     try:
         yield
     finally:
-        wall, comp = time.perf_counter() - t0, compile_seconds_between(e0, time.time())
+        wall, cpu = time.perf_counter() - t0, time.process_time() - p0
+        comp = compile_seconds_between(e0, time.time())
         for timer in list(_active):
-            timer._add(name, wall, comp)
+            timer._add(name, wall, cpu, comp)
 
 
 __all__ = ["PhaseTimer", "phase", "compile_totals", "compile_seconds_between"]
