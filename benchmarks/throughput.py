@@ -19,14 +19,21 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+if __name__ == "__main__" and "--one-core" in sys.argv:
+    # Before anything below starts XLA (its intra-op pool is sized from this process's cores).
+    from sensorseg_jax._xla import pin_to_one_core
 
-from benchmarks import c_step
+    pin_to_one_core(0)
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from benchmarks import c_step  # noqa: E402
 from benchmarks.numpy_step import NumpyPaperStep, from_jax_state
 from sensorseg_jax.cli import ArgumentParser, add_debug_flag, nonneg_int, out_dir, positive_int, run_cli
 from benchmarks.timing import time_calls as _time
@@ -102,8 +109,15 @@ def main(argv=None):
     parser.add_argument("--ticks", type=positive_int, default=100, help="ticks per timed JAX call")
     parser.add_argument("--numpy-ticks", type=positive_int, default=20, help="ticks per timed NumPy call")
     parser.add_argument("--repeats", type=positive_int, default=5)
+    parser.add_argument("--one-core", action="store_true",
+                        help="pin this process to one core first (one XLA thread: the sweep workers' layout)")
     add_debug_flag(parser)
     args = parser.parse_args(argv)
+    core = None
+    if args.one_core:   # as `python -m`, pinned above before XLA started; here for main(argv) callers
+        from sensorseg_jax._xla import pin_to_one_core
+
+        core = pin_to_one_core(0)
     batches = (128,) if args.smoke else BATCHES
     ticks, np_ticks, repeats = (5, 3, 2) if args.smoke else (args.ticks, args.numpy_ticks, args.repeats)
 
@@ -148,7 +162,8 @@ def main(argv=None):
         c_ticks_per_s={b: e["c"]["ticks_per_s"] if e["c"] else None for b, e in per_b.items()},
         c_reference=(dict(source="benchmarks/c_step/step.c", cflags=c_step.cflags()) if c_step.load()
                      else dict(skipped=c_step.why_not())),
-        xla_flags=os.environ.get("XLA_FLAGS", ""),
+        xla_flags=os.environ.get("XLA_FLAGS", ""), one_core=args.one_core, pinned_core=core,
+        threads=len(os.listdir("/proc/self/task")) if os.path.isdir("/proc/self/task") else None,
         substeps=params.substeps, limits=LIMITS, total_wall_seconds=time.perf_counter() - started)
     path = finish(args.out, payload, started)
     print(f"wrote {path}")
