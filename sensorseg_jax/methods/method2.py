@@ -34,14 +34,34 @@ Per tick of a trial:
      rule stalls between states it cannot reach in a straight line.
   5. the tick's datum (primitive, z, z' - z) goes through the merge rule; a tick where an
      object appears or disappears is a jump, not a gradient, and is not recorded.
-At the end of a trial: a goal gives reward 1 (terminal); a time-out -0.1 with
-bootstrap (it only truncates the trial); a ball or robot out ends the trial with the
-value of "-0.1 for ever", -0.1 / (1 - gamma). That is the paper's "-0.1 otherwise"
-read over the trials that would have followed: a failure that cost a single -0.1
-would make leaving the field the cheapest way to stop paying -0.1 per action (in
-our first runs, with a single -0.1 and gamma = 0.9, the greedy policy drove the
-robot out of the field in 68 % of the evaluation trials). The data of each
-finished action are labelled "led to the goal" or "led elsewhere" (policy B); the
+At the end of a trial: a goal gives reward 1 (terminal); a time-out bootstraps (it only
+truncates the trial); a ball or robot out is a failure. The readings the paper leaves open
+(its words: "We assign a reward value 1 when the ball was kicked into the goal or -0.1
+otherwise"), each a field, settled by `experiments.method2_readings` (600 learning trials,
+1000 greedy trials, seed 0, 65 deg camera; "L20": successes in the last 20 trials while
+learning, mean over trials 491-600; results/method2_readings/results.json):
+  - `reward_on` = "action" (default): -0.1 for every action that does not score; with
+    `failure_value` = "forever" a failure is worth -0.1 / (1 - gamma) = -10 at gamma 0.99, the
+    "-0.1 otherwise" of all the trials that would have followed. L20 7.2 %, greedy 17.7 %.
+    "failure" (-0.1 only at a ball or robot out, once): L20 10.3 %, greedy 4.5 %;
+    "failure_timeout" (time-outs too): 7.3 % / 0.0 %; "action" with a failure worth -0.1
+    once: 0 % / 0 %, every greedy trial drives the robot out of the field (leaving is the
+    cheapest way to stop paying -0.1 per action).
+  - `gamma` = 0.99 (0.9: L20 5.1 %, greedy 5.2 %).
+  - `action_set` = "goal" (Eq. (3) with s_d = the goal view, next to the 8 repeated
+    primitives): L20 7.2 %, greedy 17.7 %; "primitives" (the 8 primitives only): 2.4 % /
+    25.8 %; "targets" (Eq. (3) towards another state's centroid): 0 % / 0 %. "goal" is kept:
+    it is better on the paper's own measure (L20) and it is the only set that uses Eq. (3).
+  - `max_action_ticks` = 60 (30: L20 7.3 %, greedy 0.1 %; 500, i.e. no cap: 15.2 % / 2.2 %).
+  - `outcome_label` = "action" (policy B's "desirable or undesirable result": did this action
+    score); "value" (did it lead to a state of higher max Q): L20 7.1 %, greedy 12.7 %;
+    "trial" (did its trial score) is implemented but was not measured.
+  - the camera (the experiments' --fov, scene param): 65 deg, the method 2 section's "narrow
+    angle of view"; 36 deg (method 1's): L20 14.5 %, greedy 7.3 %, 43 states.
+Single runs: differences of a few points are within the run-to-run noise. (All but the
+"value" probe ran before the greedy policy broke Q ties at random.)
+
+The data of each finished action are labelled "led to the goal" or "led elsewhere" (policy B); the
 models are refitted and regions split (policies A and B, `local_models.segment`);
 after a split the new Q is initialised from the old one by Eqs. (4)/(5) through the
 matrix T of representatives moving from old to new states. The target-action axis
