@@ -157,10 +157,12 @@ def run_rungs(cfg: CeilingConfig, seed: int, out: Path, fresh: bool = False, pro
     drawn = {}
 
     def starts_of(kind):  # drawn on first use only: a rerun that reuses every rung draws nothing
-        if not drawn:
-            drawn["eval"] = ev.make_starts(scene, params, cfg.trials, seed)
-            drawn["val"] = ev.make_starts(scene, params, cfg.val_trials, seed + 1_000_003)
-            drawn["digest"] = starts_digest(drawn["eval"])
+        if kind not in drawn:
+            if kind == "val":
+                drawn["val"] = ev.make_starts(scene, params, cfg.val_trials, seed + 1_000_003)
+            else:
+                drawn["eval"] = ev.make_starts(scene, params, cfg.trials, seed)
+                drawn["digest"] = starts_digest(drawn["eval"])
         return drawn[kind]
 
     rungs = []
@@ -172,7 +174,7 @@ def run_rungs(cfg: CeilingConfig, seed: int, out: Path, fresh: bool = False, pro
         def compute(name=name, key=key):
             t0 = time.perf_counter()
             extra = {}
-            starts, val_starts = starts_of("eval"), starts_of("val")
+            starts = starts_of("eval")
             if name == "oracle":
                 summary = ev.evaluate(scene, params, starts, C.oracle_for_scene(scene, params, cfg.law))
             elif name in ("observation_controller", "observation_memoryless"):
@@ -181,7 +183,7 @@ def run_rungs(cfg: CeilingConfig, seed: int, out: Path, fresh: bool = False, pro
             elif name == "repeat_forward":
                 summary = ev.evaluate(scene, params, starts, RepeatPrimitive(scene.primitive_names.index("forward")))
             else:
-                summary, extra = run_fine_grid_q(scene, params, cfg, key, starts, val_starts, seed, progress)
+                summary, extra = run_fine_grid_q(scene, params, cfg, key, starts, starts_of("val"), seed, progress)
             return {**rung_result(name, summary, time.perf_counter() - t0, **extra),
                     "starts_digest": starts_of("digest")}
 

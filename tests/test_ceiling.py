@@ -18,16 +18,30 @@ PARAMS = SCENE.default_params()
 TRIALS = 300
 
 
+QUICK = ("oracle", "repeat_forward")
+
+
+def _run(out, rungs=None):
+    argv = ["--smoke", "--trials", str(TRIALS), "--out", str(out), "--no-progress", "--seed", "2"]
+    ceiling.main(argv + (["--rungs", ",".join(rungs)] if rungs else []))
+    return json.loads((out / "results.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """The two cheapest rungs (the whole ladder is in the slow suite: it compiles ~11 programs)."""
+    out = tmp_path_factory.mktemp("ceiling_quick")
+    return out, _run(out, QUICK)
+
+
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ceiling")
-    ceiling.main(["--smoke", "--trials", str(TRIALS), "--out", str(out), "--no-progress", "--seed", "2"])
-    return out, json.loads((out / "results.json").read_text())
+    return out, _run(out)
 
 
-def test_results_schema(smoke_run):
-    out, res = smoke_run
-    assert [r["name"] for r in res["rungs"]] == list(ceiling.RUNGS)
+def _check_schema(out, res, names):
+    assert [r["name"] for r in res["rungs"]] == list(names)
     for rung in res["rungs"]:
         for key in ("name", "success_rate", "success_ci95", "failures", "wall_seconds", "trials"):
             assert key in rung, (rung["name"], key)
@@ -39,34 +53,45 @@ def test_results_schema(smoke_run):
         assert f["goal"] == round(rung["success_rate"] * TRIALS)
     for key in ("config", "seed", "budgets", "wall_seconds", "total_wall_seconds", "versions", "commit"):
         assert key in res
-    assert res["seed"] == 2 and res["budgets"]["fine_grid_q_search_ticks"] > 0
-    assert set(res["wall_seconds"]) == set(ceiling.RUNGS)
+    assert res["seed"] == 2 and set(res["wall_seconds"]) == set(names)
     assert len({r["starts_digest"] for r in res["rungs"]}) == 1
     assert (out / "ceiling.png").stat().st_size > 1000 and (out / "ceiling.md").exists()
 
 
+def test_results_schema_of_the_quick_rungs(quick_run):
+    _check_schema(*quick_run, QUICK)
+
+
+def test_the_oracle_beats_driving_forward_clearly(quick_run):
+    _, res = quick_run
+    rung = {r["name"]: r for r in res["rungs"]}
+    oracle, forward = rung["oracle"], rung["repeat_forward"]
+    assert oracle["success_ci95"][0] > forward["success_ci95"][1] + 0.3
+    assert oracle["success_rate"] > 0.8
+
+
+def test_a_rerun_reuses_finished_rungs(quick_run):
+    out, _ = quick_run
+    before = {p.name: p.read_text() for p in (out / "rungs").iterdir()}
+    assert set(before) == {f"{n}.json" for n in QUICK}
+    _run(out, QUICK)
+    assert {p.name: p.read_text() for p in (out / "rungs").iterdir()} == before
+
+
+@pytest.mark.slow
+def test_results_schema_of_the_whole_ladder(smoke_run):
+    out, res = smoke_run
+    _check_schema(out, res, ceiling.RUNGS)
+    assert res["budgets"]["fine_grid_q_search_ticks"] > 0
+
+
+@pytest.mark.slow
 def test_memory_is_worth_much_on_this_world(smoke_run):
     _, res = smoke_run
     rate = {r["name"]: r["success_rate"] for r in res["rungs"]}
     assert rate["observation_controller"] > rate["observation_memoryless"] + 0.3
     memoryless = next(r for r in res["rungs"] if r["name"] == "observation_memoryless")["failures"]
     assert memoryless["timeout_loop"] > memoryless["timeout"] / 2  # the known failure: loops
-
-
-def test_a_rerun_reuses_finished_rungs(smoke_run):
-    out, _ = smoke_run
-    before = {p.name: p.read_text() for p in (out / "rungs").iterdir()}
-    assert set(before) == {f"{n}.json" for n in ceiling.RUNGS}
-    ceiling.main(["--smoke", "--trials", str(TRIALS), "--out", str(out), "--no-progress", "--seed", "2"])
-    assert {p.name: p.read_text() for p in (out / "rungs").iterdir()} == before
-
-
-def test_the_oracle_beats_driving_forward_clearly(smoke_run):
-    _, res = smoke_run
-    rung = {r["name"]: r for r in res["rungs"]}
-    oracle, forward = rung["oracle"], rung["repeat_forward"]
-    assert oracle["success_ci95"][0] > forward["success_ci95"][1] + 0.3
-    assert oracle["success_rate"] > 0.8
 
 
 def test_goal_and_ball_read_back_from_the_features():
