@@ -13,8 +13,9 @@ from sensorseg_jax.scenes import make_scene
 
 SCENE = make_scene("gridworld")
 PARAMS = GridParams()
+# The toy world re-decides on every state change (its best rule: see the policy test below).
 CFG = M.Method1Config(action_ticks=100, rollouts_per_stage=8192, coverage_samples=4096, max_stages=4,
-                      lost_rollouts=16)
+                      lost_rollouts=16, switch_on="state_change")
 
 
 @pytest.fixture(scope="module")
@@ -73,10 +74,16 @@ def test_jitted_scan_build_vmaps_over_seeds_and_matches_the_driver(built):
     np.testing.assert_array_equal(np.asarray(first.build.stage_ticks), np.asarray(built.build.stage_ticks))
 
 
-def test_the_policy_reaches_the_goal_from_almost_everywhere(built):
+@pytest.mark.parametrize("switch_on, floor", [("state_change", 0.95), ("lower_or_leave", 0.95), ("lower_stage", 0.75)])
+def test_the_policy_reaches_the_goal_from_almost_everywhere(built, switch_on, floor):
+    """Re-deciding when x leaves its state reaches the goal from almost everywhere in the toy
+    world; `lower_stage` alone (the soccer default) keeps an action past an over-covering
+    stage-1 ellipsoid until the interval expires, and times out from about a fifth of starts."""
     starts = ev.make_starts(SCENE, PARAMS, 1000, seed=3)
-    result = ev.evaluate(SCENE, PARAMS, starts, built.policy)
-    assert result["success_rate"] > 0.95, result
+    result = ev.evaluate(SCENE, PARAMS, starts, built.policy.replace(switch_on=switch_on))
+    assert result["success_rate"] > floor, result
+    if floor < 0.95:
+        return
     # a straight run is the shortest possible path; the policy is at most ~2x worse on average
     assert result["mean_ticks_to_goal"] < 2 * 50
 

@@ -94,7 +94,7 @@ class HeldAction:
     code: jnp.ndarray       # i32 lost code seen on the previous tick
 
 
-SWITCH_RULES = ("lower_stage", "state_change")
+SWITCH_RULES = ("lower_stage", "lower_or_leave", "stage_change", "state_change")
 
 
 @pytree_dataclass
@@ -107,10 +107,15 @@ class Method1Policy(Policy):
       S_1"): the primitive is repeated until x enters a state of a lower stage than the
       one the action was chosen in. Footnote 3 adds only that switching on every state
       change gives the same path there.
+    - `switch_on="lower_or_leave"`: as lower_stage, but the action also ends when x
+      leaves the ellipsoid of the state it was chosen in.
+    - `switch_on="stage_change"`: as lower_stage, but an action also ends when x falls
+      into a state of a higher stage (the promise of reaching a lower stage is broken).
     - `switch_on="state_change"`: repeated until the state that owns x changes.
     - `lost_switch`: with the ball or the goal out of view, the action also ends when the
       lost code (which side each object was lost to) changes: a lost code is a state too.
-    Either way an action lasts at most the construction interval `action_ticks` (beyond
+    An action chosen outside every state (the nearest state's, or a lost code's) ends in
+    the first state entered. Either way an action lasts at most the construction interval `action_ticks` (beyond
     it the construction promised nothing); with action_ticks = 1 a decision is made every
     tick (the fixed-length reference). Deciding: an observed vector takes the action of
     the state that owns it (lowest stage, then smallest Mahalanobis distance); a vector
@@ -136,6 +141,12 @@ class Method1Policy(Policy):
         code = lost_code(obs)
         if self.switch_on == "lower_stage":
             arrived = obs.observed & inside & (stage < carry.stage)
+        elif self.switch_on == "lower_or_leave":
+            delta = E.mahalanobis(self.ells, obs.x)
+            left = (carry.stage != NO_STAGE) & (delta[jnp.maximum(carry.slot, 0)] > self.ells.boundary)
+            arrived = obs.observed & ((inside & (stage < carry.stage)) | left)
+        elif self.switch_on == "stage_change":
+            arrived = obs.observed & inside & (stage != carry.stage)
         else:
             arrived = obs.observed & ((slot != carry.slot) | (carry.stage == NO_STAGE))
         if self.lost_switch:
@@ -143,7 +154,9 @@ class Method1Policy(Policy):
         decide = arrived | (carry.ticks >= self.action_ticks)
         chosen = jnp.where(obs.observed, self.actions[slot], self.lost_actions[code])
         primitive = jnp.where(decide, chosen, carry.primitive).astype(jnp.int32)
-        held = HeldAction(stage=jnp.where(decide, jnp.where(obs.observed, stage, NO_STAGE), carry.stage),
+        # A decision outside every state (nearest state's action, or a lost code's) promises no
+        # stage: the first state entered then ends it.
+        held = HeldAction(stage=jnp.where(decide, jnp.where(obs.observed & inside, stage, NO_STAGE), carry.stage),
                           slot=jnp.where(decide, slot, carry.slot),
                           primitive=primitive, ticks=jnp.where(decide, 1, carry.ticks + 1), code=code)
         return primitive, held
