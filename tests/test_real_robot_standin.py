@@ -19,6 +19,9 @@ def test_results_hold_both_methods_with_their_paper_values_and_figures(smoke_run
     m2, m1 = res["method2"], res["method1"]
     assert res["standin"] and res["scene"] == "mujoco_c" and res["seed"] == 2
     assert res["params"]["physics"]["image_scale"] == 0.25 and res["params"]["physics"]["quantize"]
+    # The method 2 section's 65 deg camera, with the stand-in's physics kept when the scene is rebuilt for it.
+    assert res["fov_deg"] == 65.0 and res["params"]["camera"]["fov_deg"] == 65.0
+    assert all(0.0 <= v <= 1.0 for v in m2["success_last20"]) and "headline" in m2
     assert m2["trials"] == len(m2["success_last20"]) == len(m2["num_states"]) == 4
     assert m2["final_num_states"] == m2["num_states"][-1] >= 1 and m2["num_data"] >= 1
     assert m2["paper"] == {"trials": 72, "num_states": 18, "num_data": 151}
