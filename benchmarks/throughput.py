@@ -41,11 +41,15 @@ from experiments.common import finish
 from sensorseg_jax.scenes import RUNNING, make_scene
 
 BATCHES = (1024, 4096, 16384)
-LIMITS = ("CPU: XLA compiles the step into ~57 elementwise loop fusions and recomputes shared "
-          "subexpressions in each of them (the camera model is about half of the step); the step keeps "
-          "no transcendental (cos/sin of the heading by series) but stays compute-bound at ~100 ns per "
-          "env-tick per core; NumPy pays one pass over memory per array op. Terminal envs are computed "
-          "and frozen, like in every batched rollout.")
+LIMITS = ("CPU: XLA compiles the step into 58 elementwise loop fusions and recomputes shared "
+          "subexpressions in several of them (the heading's cos/sin series in ~10); the camera model is "
+          "~60 % of the step, its five-feature concatenation and the [B, 2] state transposes are the "
+          "costliest fusions (per-fusion profile, --xla_cpu_enable_xprof_traceme). Rewrites with scalar "
+          "components (45 fusions) ran 1.6-2.9x slower: XLA then fuses the camera into the [B, 5] "
+          "concatenate, an unvectorised loop. The C reference is one auto-vectorised loop (one thread): "
+          "the same arithmetic without the recomputation. NumPy pays one pass over memory per array op. "
+          "Terminal envs are computed and frozen, like in every batched rollout. Wall-clock ratios swing "
+          "with the machine's load; per-CPU-second ones are steadier.")
 
 
 def bench_jax(scene, params, starts, prims, repeats):
