@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sensorseg_jax.cli import ArgumentParser, add_debug_flag, out_dir, positive_int, run_cli
+
 
 def child(batch: int, ticks: int, repeats: int, pin: bool) -> dict:
     if pin:
@@ -77,15 +79,16 @@ def child(batch: int, ticks: int, repeats: int, pin: bool) -> dict:
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.xla_flags_ab", description=__doc__.splitlines()[0])
-    parser.add_argument("--batch", type=int, default=4096)
-    parser.add_argument("--ticks", type=int, default=100)
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--out", type=Path, default=None, help="write flags_ab.json here")
+    parser = ArgumentParser(prog="python -m benchmarks.xla_flags_ab", description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=positive_int, default=4096)
+    parser.add_argument("--ticks", type=positive_int, default=100)
+    parser.add_argument("--repeats", type=positive_int, default=7)
+    parser.add_argument("--rounds", type=positive_int, default=3)
+    parser.add_argument("--out", type=out_dir, default=None, help="write flags_ab.json here")
     parser.add_argument("--extra", action="append", default=[], help="another XLA_FLAGS arm (repeatable)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--pin", action="store_true", help=argparse.SUPPRESS)
+    add_debug_flag(parser)
     args = parser.parse_args(argv)
     if args.child:
         print(json.dumps(child(args.batch, args.ticks, args.repeats, args.pin)))
@@ -133,4 +136,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -96,9 +96,13 @@ COUNT_CASES = {
                                (["--timesteps", "0"], "argument --timesteps: 0 must be an int >= 1")],
     "experiments.real_robot_standin": [(["--scene", "paper"], "argument --scene: invalid choice: 'paper'"),
                                        (["--vectors", "-3"], "argument --vectors: -3 must be an int >= 1")],
+    "experiments.ceiling": [(["--scene", "mjx"], "argument --scene: invalid choice: 'mjx'"),
+                            (["--trials", "0"], "argument --trials: 0 must be an int >= 1")],
     "benchmarks.throughput": [(["--repeats", "0"], "argument --repeats: 0 must be an int >= 1")],
+    "benchmarks.xla_flags_ab": [(["--batch", "0"], "argument --batch: 0 must be an int >= 1")],
     "benchmarks.mjx_throughput": [(["--ticks", "0"], "argument --ticks: 0 must be an int >= 1")],
 }
+NO_SEED = {"benchmarks.xla_flags_ab"}   # no --seed flag: nothing random to seed
 
 
 def _grid(tmp_path, name, text):
@@ -145,9 +149,9 @@ def runs(tmp_path_factory):
     blocker.write_text("not a folder\n")
     plan = []
     for module, specific in COUNT_CASES.items():
-        common = [(["--seed", "-1"], "argument --seed: -1 must be an int >= 0"),
-                  (["--out", str(blocker / "sub")], f"argument --out: {blocker / 'sub'} is under {blocker}"),
-                  (["--out", str(blocker)], "is a file, not a folder")]
+        common = [(["--seed", "-1"], "argument --seed: -1 must be an int >= 0")] if module not in NO_SEED else []
+        common += [(["--out", str(blocker / "sub")], f"argument --out: {blocker / 'sub'} is under {blocker}"),
+                   (["--out", str(blocker)], "is a file, not a folder")]
         for argv, expect in common + specific:
             out = d / f"out{len(plan)}"
             plan.append((module, argv if "--out" in argv else argv + ["--out", str(out)], expect, out))
