@@ -53,7 +53,8 @@ def main(argv=None):
         cfg = dataclasses.replace(cfg, rollouts_per_stage=2048, max_stages=3, coverage_samples=1024,
                                   lost_rollouts=1024)
         args.trials = min(args.trials, 200)
-    built = M.build(scene, params, cfg, jax.random.PRNGKey(args.seed))
+    # The key of Table 1's proposed row: at the defaults this run is that row.
+    built = M.build(scene, params, cfg, jax.random.fold_in(jax.random.PRNGKey(args.seed), 1))
     summary = M.summary(scene, cfg, built)
     starts = ev.make_starts(scene, params, args.trials, args.seed)
     result = ev.evaluate(scene, params, starts, built.policy)
