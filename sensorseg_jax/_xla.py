@@ -3,8 +3,9 @@
 XLA_FLAGS
     When the user has not set XLA_FLAGS, and only on a CPU with AVX-512, the package sets
     `--xla_cpu_prefer_vector_width=512` (LLVM's default there is 256-bit vectors): the
-    jitted paper step runs ~1.3x faster per CPU second (benchmarks.throughput A/B in
-    subprocesses, README "Performance"), bit for bit the same results. XLA reads the
+    jitted paper step runs 1.6-1.7x more env-ticks per CPU second (B = 4096, 2-core AVX-512
+    CPU; `python -m benchmarks.xla_flags_ab`, results/throughput/flags_ab.json), bit for bit
+    the same results (and the same Table 1). XLA reads the
     variable once, when its CPU backend starts, so this must happen before the first
     computation: importing `sensorseg_jax` before using jax is enough. Any XLA_FLAGS the
     user sets (even empty) are left alone; SENSORSEG_XLA_DEFAULTS=0 turns this off.
@@ -19,9 +20,9 @@ Persistent compilation cache
 
 One core, one XLA thread
     `pin_to_one_core(core)` restricts this process to one core before JAX starts, so XLA
-    sizes its intra-op pool to one thread: on a loaded 2-core machine that runs the step
-    1.3-1.7x more env-ticks per CPU second than the default pool (threads spinning for
-    work). `experiments.sweep`'s local backend runs one such process per core.
+    sizes its intra-op pool to one thread: on the loaded 2-core machine that ran the step
+    1.6-1.75x more env-ticks per CPU second than the default pool (flags_ab.json).
+    `experiments.sweep`'s local backend runs one such process per core.
 """
 from __future__ import annotations
 

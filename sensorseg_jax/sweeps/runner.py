@@ -20,8 +20,8 @@ completion order); a kill loses at most the batches in flight.
 Local backend, `workers`: 1 runs the batches in this process, one after another (XLA
 uses every core for each). N > 1 runs them in N spawned processes, each pinned to one
 core with one XLA thread (`sensorseg_jax._xla.pin_to_one_core`): on the 2-core CPU this
-layout ran the paper step 1.3-1.7x more env-ticks per CPU second than one process
-with XLA's default thread pool (README "Performance"). `workers=0`: one per available
+layout ran the paper step 1.6-1.75x more env-ticks per CPU second than one process
+with XLA's default thread pool (results/throughput/flags_ab.json). `workers=0`: one per available
 core, at most one per batch. A worker that dies loses its batch (not recorded, the
 next run retries it), like a lost Ray worker. On Ray, a batch whose worker or
 node is lost (after Ray's own task retries) is not recorded: the next run retries it.
