@@ -185,10 +185,9 @@ trials = 64
 [[sweep]]
 method = "proposed"
 "proposed.coverage_threshold" = [0.3, 0.6, 0.9]
-[[sweep]]
-method = "proposed"
-"proposed.coverage_threshold" = 1.5
 """
+# (An invalid point, e.g. coverage_threshold = 1.5, is now refused before anything runs:
+# tests/test_cli_errors.py.)
 
 
 def _sweep_cmd(grid, out, cache):
@@ -210,8 +209,8 @@ def test_killed_sweep_resumes_to_the_uninterrupted_records(tmp_path):
     ref, cut = tmp_path / "ref", tmp_path / "cut"
     subprocess.run(_sweep_cmd(grid, ref, cache), cwd=ROOT, env=env, check=True, capture_output=True, timeout=300)
     expected = by_key(ref)
-    assert len(expected) == 8  # 3 thresholds x 2 seeds, and the invalid threshold x 2 seeds
-    assert sum(r["status"] == FAILED for r in expected.values()) == 2
+    assert len(expected) == 6  # 3 thresholds x 2 seeds
+    assert all(r["status"] == OK for r in expected.values())
 
     proc = subprocess.Popen(_sweep_cmd(grid, cut, cache), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
@@ -227,14 +226,14 @@ def test_killed_sweep_resumes_to_the_uninterrupted_records(tmp_path):
 
     resumed = subprocess.run(_sweep_cmd(grid, cut, cache), cwd=ROOT, env=env, check=True, capture_output=True,
                              text=True, timeout=300)
-    assert f"{6 - done} run, 0 failed, {done + 2} already recorded" in resumed.stdout, resumed.stdout[-500:]
+    assert f"{6 - done} run, 0 failed, {done} already recorded" in resumed.stdout, resumed.stdout[-500:]
     files = sorted(p.name for p in (cut / "records").glob("[!.]*.json"))
-    assert len(files) == len(set(files)) == 8
+    assert len(files) == len(set(files)) == 6
     got = by_key(cut)
     assert set(got) == set(expected)
     for key in expected:
         assert got[key] == expected[key], key
-    assert json.loads((cut / "results.json").read_text())["records"] == 8
+    assert json.loads((cut / "results.json").read_text())["records"] == 6
 
 
 # --- jax.sharding over two host devices (own process: the device count is fixed at start) --------
