@@ -210,7 +210,7 @@ def plot_learning(path: Path, metrics, title: str, change_trial: int | None = No
     ax2.set_ylim(0, max(int(metrics.num_states.max()) + 2, 5))
     if change_trial is not None:
         ax.axvline(change_trial, color="k", ls="--", lw=1)
-        ax.text(change_trial, 0.95, " ball diameter x2", va="top", fontsize=8)
+        ax.text(change_trial, 0.7, " ball diameter x2", va="top", fontsize=8)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
