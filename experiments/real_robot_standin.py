@@ -54,6 +54,9 @@ def parse(argv=None):
     parser.add_argument("--eps", type=positive_float, default=m2.Method2Config.eps,
                         help="method 2: merge radius of the data (normalised units); sets how many data are kept")
     add_method2_args(parser)
+    parser.add_argument("--method1-fov", type=float, default=36.0,
+                        help="method 1's camera angle in degrees (its section's Simulation II camera; --fov is "
+                             "method 2's)")
     parser.add_argument("--vectors", type=positive_int, default=20000, help="method 1: sensor vectors to log")
     parser.add_argument("--action-ticks", type=positive_int, default=M.Method1Config.action_ticks,
                         help="method 1: the fixed interval, and the length of each logged run")
@@ -132,18 +135,23 @@ def main(argv=None) -> dict:
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    # The camera: the paper states no separate angle for its real robot; the method 2 section's
-    # "narrow angle of view (65 deg)" describes the robot of both experiments, so 65 (--fov).
+    # The camera. The paper gives no angle for its real robot. Each method gets the angle of its own
+    # section: method 2 (Fig. 18) the "narrow angle of view (65 deg)" (--fov), method 1 (Fig. 8) the
+    # 36 deg of Simulation II, "determined so that they can roughly simulate the real world" (--method1-fov).
     scene, params = scene_with_fov(args.scene, args.fov, standin=True)
+    scene1, params1 = ((scene, params) if args.method1_fov == args.fov
+                       else scene_with_fov(args.scene, args.method1_fov, standin=True))
     cfg2 = method2_config(args)
     cfg1 = M.Method1Config(action_ticks=args.action_ticks)
-    common = {"scene": args.scene, "params": params, "seed": args.seed, "eval_trials": args.eval_trials}
-    part2 = load_or_run(out / "parts" / "method2.json", {**common, "method2": cfg2, "trials": args.trials},
+    common = {"scene": args.scene, "seed": args.seed, "eval_trials": args.eval_trials}
+    part2 = load_or_run(out / "parts" / "method2.json",
+                        {**common, "params": params, "method2": cfg2, "trials": args.trials},
                         lambda: run_method2(scene, params, cfg2, args, out), args.fresh)
-    part1 = load_or_run(out / "parts" / "method1.json", {**common, "method1": cfg1, "vectors": args.vectors},
-                        lambda: run_method1(scene, params, cfg1, args, out), args.fresh)
+    part1 = load_or_run(out / "parts" / "method1.json",
+                        {**common, "params": params1, "method1": cfg1, "vectors": args.vectors},
+                        lambda: run_method1(scene1, params1, cfg1, args, out), args.fresh)
     payload = {"method2": part2, "method1": part1, "paper": PAPER, "scene": args.scene, "standin": True,
-               "fov_deg": args.fov,
+               "fov_deg": args.fov, "method1_fov_deg": args.method1_fov, "params_method1": params1,
                "params": params, "seed": args.seed, "smoke": args.smoke,
                "figures": ["fig18.png", "method2_learning.png", "fig8.png"]}
     path = finish(out, payload, started)
