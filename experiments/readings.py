@@ -10,7 +10,7 @@ and the time limit of the evaluation trials. The same sweep runs through
 `experiments.sweep --grid experiments/grids/readings.toml`, which rebuilds every point.
 Each world's rows are saved under DIR/parts/ as they finish; a rerun resumes.
 Writes results.json (`readings`: one entry per alternative, with each row's success,
-failure taxonomy, states and search ticks) and readings.md.
+failure taxonomy, states and search ticks), readings.md and readings.png.
 """
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.methods import grid as G
 from sensorseg_jax.methods import method1 as M
+from sensorseg_jax.plotting.states import readings_figure
 from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene
 
@@ -138,6 +139,8 @@ def main(argv=None):
         for e in part["entries"]:
             entries.append({**e, "reading": reading if world else e["reading"],
                             "alternative": alternative if world else e["alternative"]})
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    readings_figure(entries, Path(args.out) / "readings.png")
     payload = {"readings": entries, "config": base, "seed": args.seed, "smoke": args.smoke}
     path = finish(args.out, payload, started)
     (Path(args.out) / "readings.md").write_text(markdown(entries, f"Seed {args.seed}, {base.trials} evaluation "

@@ -94,3 +94,15 @@ def test_plotting_does_not_import_scenes():
             "bad = [k for k in sys.modules if k.startswith(('sensorseg_jax.scenes', 'sensorseg_jax.rollouts'))]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_readings_figure_draws_every_alternative(tmp_path):
+    from sensorseg_jax.plotting.states import readings_figure
+    row = {"success_rate": 0.3, "success_ci95": [0.28, 0.32]}
+    entries = [{"reading": "defaults", "alternative": "defaults",
+                "rows": {"previous_work": row, "proposed": row, "fixed_length": row}},
+               {"reading": "loops", "alternative": "epsilon 0.1", "rows": {"proposed": row}}]
+    path = tmp_path / "readings.png"
+    readings_figure(entries, path)
+    img = mpimg.imread(path)
+    assert img.shape[0] > 100 and img.std() > 0.01

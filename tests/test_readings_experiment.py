@@ -26,6 +26,7 @@ def test_readings_smoke_writes_every_alternative_and_resumes(tmp_path):
     rule = next(e for e in data["readings"] if e["reading"] == "method 1's decision rule")
     assert rule["rows"]["proposed"]["num_states"] == defaults["proposed"]["num_states"]
     assert "| defaults | defaults |" in (tmp_path / "readings.md").read_text()
+    assert (tmp_path / "readings.png").stat().st_size > 0
     before = (tmp_path / "results.json").read_text()
     R.main(["--smoke", "--out", str(tmp_path), "--no-progress"])    # every part reloads
     again = json.loads((tmp_path / "results.json").read_text())

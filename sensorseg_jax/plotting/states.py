@@ -166,3 +166,25 @@ def table1_figure(rows, paper, path):
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def readings_figure(entries, path, methods=("previous_work", "proposed", "fixed_length")):
+    """Success of each Table 1 row under each reading's alternative (experiments.readings)."""
+    labels = [e["alternative"] if e["reading"] == "defaults" else f"{e['reading']}: {e['alternative']}"
+              for e in entries]
+    y = np.arange(len(entries))
+    height = 0.8 / len(methods)
+    fig, ax = plt.subplots(figsize=(9, 0.42 * len(entries) + 1.2))
+    for i, m in enumerate(methods):
+        rates = [100 * e["rows"][m]["success_rate"] if m in e["rows"] else np.nan for e in entries]
+        lo_hi = [e["rows"][m]["success_ci95"] if m in e["rows"] else (np.nan, np.nan) for e in entries]
+        err = np.array([[r - 100 * lo, 100 * hi - r] for r, (lo, hi) in zip(rates, lo_hi)]).T
+        ax.barh(y + (i - (len(methods) - 1) / 2) * height, rates, height, xerr=err, label=m, capsize=2)
+    ax.set_yticks(y, labels, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel("success % (95 % CI)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    ax.set_title("Table 1 rows under each open reading (one changed at a time)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
