@@ -7,6 +7,7 @@ is a carry that remembers the state and the primitive it chose there.
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from sensorseg_jax.pytree import pytree_dataclass, static
@@ -65,8 +66,6 @@ class EpsilonPolicy(Policy):
         return self.base.init(obs)
 
     def act(self, carry, obs, key):
-        import jax
-
         k_base, k_coin, k_prim = jax.random.split(key, 3)
         primitive, carry = self.base.act(carry, obs, k_base)
         random = jax.random.randint(k_prim, (), 0, self.num_primitives)
