@@ -10,7 +10,7 @@ from sensorseg_jax.learning.policy import Policy
 from sensorseg_jax.methods import grid as G
 from sensorseg_jax.params import GridParams, ParamError
 from sensorseg_jax.pytree import pytree_dataclass
-from sensorseg_jax.scenes import make_scene
+from sensorseg_jax.scenes import GOAL, RUNNING, TIMEOUT, make_scene
 from sensorseg_jax.sensing.obs import Obs
 
 
@@ -111,3 +111,52 @@ def test_easy_missions_need_an_easiness_and_rank_near_starts_first():
     q, log = QL.train(scene, params, bin_state, 25, lambda q: BinQPolicy(q=q), cfg, jax.random.PRNGKey(0),
                       validate, progress=False, easiness=near)
     assert log["search_ticks"] == cfg.budget_ticks
+
+
+def _reference_chunk(scene, params, classify, config, c: QL.QCarry) -> QL.QCarry:
+    """The chunk written the plain way: an env whose trial ends restarts in the same tick."""
+    key, k_pool, k_ticks = jax.random.split(c.key, 3)
+    pool = scene.reset_batch(k_pool, params, config.pool_size)
+    pool_s = jax.vmap(classify)(pool.obs)
+
+    def tick(c, k):
+        k_pick, k_act = jax.random.split(k)
+        states = scene.step_batch(c.states, c.primitive, params)
+        held = c.held + 1
+        s_next = jax.vmap(classify)(states.obs)
+        done = states.event != RUNNING
+        ended = done | (s_next != c.state) | (held >= config.max_action_ticks)
+        reward = (states.event == GOAL).astype(jnp.float32)
+        q = QL.q_update(c.q, c.state, c.primitive, reward, s_next, done & (states.event != TIMEOUT), ended,
+                        config.alpha, config.gamma)
+        pick = jax.random.randint(k_pick, done.shape, 0, config.pool_size)
+        states = jax.tree.map(lambda p, s: jnp.where(done.reshape(done.shape + (1,) * (s.ndim - 1)), p[pick], s),
+                              pool, states)
+        s_now = jnp.where(done, pool_s[pick], s_next)
+        prim = QL.epsilon_greedy(k_act, q, s_now, config.epsilon)
+        return c.replace(states=states, state=jnp.where(ended, s_now, c.state),
+                         primitive=jnp.where(ended, prim, c.primitive), held=jnp.where(ended, 0, held), q=q), None
+
+    c, _ = jax.lax.scan(tick, c, jax.random.split(k_ticks, config.chunk_ticks))
+    return c.replace(key=key)
+
+
+def test_deferred_restarts_match_restarting_in_the_same_tick():
+    """make_chunk restarts finished trials at the next tick's start (for speed); the learning is
+    the same as restarting at once: same Q, states and actions."""
+    scene = make_scene("paper")
+    params = scene.default_params().replace(trial_ticks=12)   # many restarts in a short chunk
+    th = G.GridThresholds.thirds()
+    classify = lambda o: G.grid_state(th, o)  # noqa: E731
+    cfg = QL.QConfig(num_envs=64, chunk_ticks=30, pool_size=128, epsilon=0.3)
+    init, chunk = QL.make_chunk(scene, params, classify, G.NUM_STATES, cfg)
+    c0 = jax.jit(init)(jax.random.PRNGKey(3))
+    fast = jax.jit(chunk)(c0)
+    ref = jax.jit(lambda c: _reference_chunk(scene, params, classify, cfg, c))(c0)
+    assert bool(jnp.all(ref.states.t < cfg.chunk_ticks))   # every trial restarted (time-outs at 12, 24)
+    assert bool(jnp.all(fast.states.event == RUNNING))  # none left pending at the chunk's end
+    for name in ("state", "primitive", "held"):
+        np.testing.assert_array_equal(np.asarray(getattr(fast, name)), np.asarray(getattr(ref, name)), err_msg=name)
+    np.testing.assert_allclose(np.asarray(fast.q), np.asarray(ref.q), atol=1e-6)
+    for a, b in zip(jax.tree.leaves(fast.states), jax.tree.leaves(ref.states)):
+        np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), atol=1e-3)

@@ -81,6 +81,7 @@ class QCarry:
     key: jnp.ndarray
     transitions: jnp.ndarray  # i32 actions completed (for the log)
     goals: jnp.ndarray        # i32 goals scored while learning
+    restart: jnp.ndarray      # i32[B] pool index an env that ended its trial in the last tick restarts from
 
 
 def q_update(q, s, a, r, s_next, terminal, mask, alpha, gamma):
@@ -117,11 +118,20 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
         s = classify_batch(states.obs)
         prim = epsilon_greedy(k_act, q, s, config.epsilon)
         return QCarry(states=states, state=s, primitive=prim, held=jnp.zeros_like(s), q=q, key=key,
-                      transitions=jnp.int32(0), goals=jnp.int32(0))
+                      transitions=jnp.int32(0), goals=jnp.int32(0), restart=jnp.zeros_like(s))
+
+    def restart(states: SceneState, pick, pool: SceneState) -> SceneState:
+        """Envs whose trial has ended start afresh from pool[pick]."""
+        done = states.event != RUNNING
+        return jax.tree.map(lambda p, s: jnp.where(done.reshape(done.shape + (1,) * (s.ndim - 1)), p[pick], s),
+                            pool, states)
 
     def tick(c: QCarry, pool: SceneState, pool_s, num_easy, key):
+        # The restarts drawn in the last tick happen here, on the carried (stored) states: XLA
+        # on CPU would otherwise fuse the whole step into each leaf's select and recompute it
+        # there (3x slower per tick); the values are the same either way.
         k_pick, k_act = jax.random.split(key)
-        states = scene.step_batch(c.states, c.primitive, params)
+        states = scene.step_batch(restart(c.states, c.restart, pool), c.primitive, params)
         held = c.held + 1
         s_next = classify_batch(states.obs)
         done = states.event != RUNNING
@@ -129,17 +139,14 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
         reward = (states.event == GOAL).astype(jnp.float32)
         terminal = done & (states.event != TIMEOUT)  # a time-out is a cut, not an end: bootstrap
         q = q_update(c.q, c.state, c.primitive, reward, s_next, terminal, ended, config.alpha, config.gamma)
-        # Finished trials restart from the pool of fresh starts.
+        # Finished trials restart from the pool of fresh starts (at the next tick's start).
         pick = jax.random.randint(k_pick, done.shape, 0, num_easy)
-        fresh = jax.tree.map(lambda p: p[pick], pool)
-        states = jax.tree.map(lambda f, s: jnp.where(done.reshape(done.shape + (1,) * (s.ndim - 1)), f, s),
-                              fresh, states)
         s_now = jnp.where(done, pool_s[pick], s_next)
         new_prim = epsilon_greedy(k_act, q, s_now, config.epsilon)
         return QCarry(states=states, state=jnp.where(ended, s_now, c.state),
                       primitive=jnp.where(ended, new_prim, c.primitive), held=jnp.where(ended, 0, held),
                       q=q, key=c.key, transitions=c.transitions + jnp.sum(ended).astype(jnp.int32),
-                      goals=c.goals + jnp.sum(reward > 0).astype(jnp.int32))
+                      goals=c.goals + jnp.sum(reward > 0).astype(jnp.int32), restart=pick)
 
     def chunk(c: QCarry, share=1.0) -> QCarry:
         key, k_pool, k_ticks = jax.random.split(c.key, 3)
@@ -151,7 +158,7 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
         pool_s = classify_batch(pool.obs)
         c, _ = jax.lax.scan(lambda cc, k: (tick(cc, pool, pool_s, num_easy, k), None), c,
                             jax.random.split(k_ticks, config.chunk_ticks))
-        return c.replace(key=key)
+        return c.replace(key=key, states=restart(c.states, c.restart, pool))  # this chunk's pool
 
     return init, chunk
 
