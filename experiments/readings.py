@@ -68,7 +68,7 @@ def build_rows(cfg: T1.Table1Config, seed: int, progress: bool):
         m1 = getattr(cfg, name)
         built = M.build(scene, params, m1, key(i), progress)
         s = M.summary(scene, m1, built)
-        rows[name] = {"policy": built.policy, "states": s["num_states"], "ticks": s["search_ticks"],
+        rows[name] = {"policy": built.policy.compact(), "states": s["num_states"], "ticks": s["search_ticks"],
                       "states_per_stage": s["states_per_stage"]}
     return scene, params, rows
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import time
 from pathlib import Path
 
@@ -22,12 +23,13 @@ import numpy as np
 
 from experiments.common import base_parser, finish, nonneg_int, positive_int, run_cli
 from sensorseg_jax import timing as TM
-from sensorseg_jax._xla import enable_compilation_cache
+from sensorseg_jax._xla import available_cores, enable_compilation_cache, one_core_pool
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.learning.policy import EpsilonPolicy
 from sensorseg_jax.methods import grid as G
 from sensorseg_jax.methods import method1 as M
+from sensorseg_jax.params import ParamError
 from sensorseg_jax.plotting.states import table1_figure
 from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene, scene_names
@@ -41,6 +43,7 @@ PAPER = {
                      "note": "about half of 243 states and of 500M ticks; success not better than 77.4 %"},
 }
 METHODS = ("previous_work", "proposed", "fixed_length")
+LONGEST_FIRST = ("previous_work", "fixed_length", "proposed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,38 +115,76 @@ def run_method1(scene, params, m1cfg: M.Method1Config, key, starts, progress, ev
         built = M.build(scene, params, m1cfg, key, progress)
         summary = M.summary(scene, m1cfg, built)
     with TM.phase("evaluation"):
-        result = ev.evaluate(scene, params, starts, with_epsilon(scene, built.policy, eval_epsilon))
+        result = ev.evaluate(scene, params, starts, with_epsilon(scene, built.policy.compact(), eval_epsilon))
     return {"num_states": summary["num_states"], "search_ticks": summary["search_ticks"], **result,
             "construction": {k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")}}
 
 
-def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progress: bool = True):
-    """Run (or reload) every row; each finished row is written at once."""
-    from tqdm.auto import tqdm
-
+def _row_compute(cfg: Table1Config, seed: int, method: str, progress: bool = False):
+    """One row from scratch (the starts are redrawn from `seed`: the same in every process)."""
     scene = make_scene(cfg.scene)
     params = cfg.world.apply(scene.default_params()).validate()
-    starts = ev.make_starts(scene, params, cfg.trials, seed)
-    val_starts = ev.make_starts(scene, params, cfg.val_trials, seed + 1_000_003)
-    digest = starts_digest(starts)
-    rows = []
-    bar = tqdm(METHODS, desc="Table 1", unit="row", disable=not progress)
-    for i, method in enumerate(bar):
-        bar.set_postfix(row=method)
-        key = jax.random.fold_in(jax.random.PRNGKey(seed), i)
+    t0 = time.perf_counter()
+    with TM.PhaseTimer() as timer:   # timing: compile vs run seconds, per phase
+        starts = ev.make_starts(scene, params, cfg.trials, seed)
+        key = jax.random.fold_in(jax.random.PRNGKey(seed), METHODS.index(method))
+        if method == "previous_work":
+            val_starts = ev.make_starts(scene, params, cfg.val_trials, seed + 1_000_003)
+            row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
+        else:
+            row = run_method1(scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon)
+    return {"method": method, **row, "wall_seconds": time.perf_counter() - t0,
+            "starts_digest": starts_digest(starts), "timing": timer.summary(), "process": os.getpid()}
 
-        def compute(method=method, key=key):
-            t0 = time.perf_counter()
-            with TM.PhaseTimer() as timer:   # timing: compile vs run seconds, per phase
-                if method == "previous_work":
-                    row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
-                else:
-                    row = run_method1(scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon)
-            return {"method": method, **row, "wall_seconds": time.perf_counter() - t0, "starts_digest": digest,
-                    "timing": timer.summary()}
 
-        rows.append(load_or_run(out / "rows" / f"{method}.json", {"method": method, "cfg": cfg, "seed": seed},
-                                compute, fresh))
+def _row_job(cfg: Table1Config, seed: int, method: str, path: Path, fresh: bool):
+    """A worker's row: computed and written at once (or reloaded when saved with these settings)."""
+    TM.compile_totals()   # this process's compile seconds are recorded from here on
+    return load_or_run(path, {"method": method, "cfg": cfg, "seed": seed},
+                       lambda: _row_compute(cfg, seed, method), fresh)
+
+
+def row_workers(workers: int) -> int:
+    """Processes for the rows: `workers`, or with 0 one per available core (at most one per row)."""
+    if workers < 0:
+        raise ParamError(f"workers={workers} must be >= 0")
+    return max(1, min(workers or available_cores(), len(METHODS)))
+
+
+def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progress: bool = True,
+             workers: int = 1):
+    """Run (or reload) every row; each finished row is written at once.
+
+    workers > 1 runs the rows side by side in that many processes, each on its own core with
+    one XLA thread (`one_core_pool`): the same numbers, less wall time on a multi-core CPU.
+    The longest rows go first.
+    """
+    from tqdm.auto import tqdm
+
+    paths = {m: out / "rows" / f"{m}.json" for m in METHODS}
+    n = row_workers(workers)
+    bar = tqdm(total=len(METHODS), desc="Table 1", unit="row", disable=not progress)
+    if n == 1:
+        rows = []
+        for method in METHODS:
+            bar.set_postfix(row=method)
+            rows.append(load_or_run(paths[method], {"method": method, "cfg": cfg, "seed": seed},
+                                    lambda method=method: _row_compute(cfg, seed, method, progress=progress), fresh))
+            bar.update(1)
+    else:
+        from concurrent.futures import as_completed
+
+        bar.set_postfix(workers=n)
+        with one_core_pool(n) as pool:
+            # Longest first (measured: previous_work ~ fixed_length > proposed), so the rows finish together.
+            futures = {pool.submit(_row_job, cfg, seed, m, paths[m], fresh): m for m in LONGEST_FIRST}
+            done = {}
+            for future in as_completed(futures):
+                done[futures[future]] = future.result()
+                bar.set_postfix(workers=n, done=futures[future])
+                bar.update(1)
+        rows = [done[m] for m in METHODS]
+    bar.close()
     return rows
 
 
@@ -172,6 +213,10 @@ def main(argv=None):
     parser.add_argument("--easy-missions", type=nonneg_int, default=0, metavar="TICKS",
                         help="Q-learning baseline learns from easy missions (near ball and goal first), "
                              "widening to all starts over this many ticks; 0 = off")
+    parser.add_argument("--workers", type=nonneg_int, default=0,
+                        help="processes running the rows side by side, each on its own core with one XLA "
+                             "thread (0: one per available core, at most 3; 1: one after another in this process, "
+                             "with per-row progress bars). The numbers are the same either way")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = parser.parse_args(argv)
     started = time.perf_counter()
@@ -183,13 +228,16 @@ def main(argv=None):
     if args.easy_missions:
         cfg = dataclasses.replace(cfg, previous_work=dataclasses.replace(cfg.previous_work,
                                                                         easy_ticks=args.easy_missions))
-    rows = run_rows(cfg, args.seed, args.out, args.fresh, not args.no_progress)
+    rows = run_rows(cfg, args.seed, args.out, args.fresh, not args.no_progress, args.workers)
     args.out.mkdir(parents=True, exist_ok=True)
     table1_figure(rows, PAPER, args.out / "table1.png")
     total = time.perf_counter() - started
     payload = {"rows": rows, "paper": PAPER, "config": cfg, "seed": args.seed, "smoke": args.smoke,
                "total_wall_seconds": total, "compilation_cache": None if cache is None else str(cache),
-               "compile_seconds": TM.compile_seconds_between(0.0, time.time())}
+               "workers": row_workers(args.workers),
+               # this process's compile time, plus the rows' own where they ran in worker processes
+               "compile_seconds": TM.compile_seconds_between(0.0, time.time())
+               + sum(r["timing"]["compile_s"] for r in rows if r.get("process") not in (None, os.getpid()))}
     path = finish(args.out, payload, started)
     meta = json.loads(path.read_text())
     (args.out / "table1.md").write_text(markdown(rows, f"Scene `{cfg.scene}`, seed {args.seed}, {cfg.trials} trials "

@@ -98,5 +98,37 @@ def pin_to_one_core(core: int | None = None) -> int | None:
     return chosen
 
 
+def available_cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def _init_one_core_worker(counter, jax_cache):
+    """In a fresh worker process, before JAX starts: its own core (one XLA thread), the parent's cache."""
+    with counter.get_lock():
+        index = counter.value
+        counter.value += 1
+    pin_to_one_core(index)
+    if jax_cache:
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", jax_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def one_core_pool(num_workers: int):
+    """A process pool of `num_workers` fresh (spawned) processes, each on its own core with one
+    XLA thread and this process's compilation cache: the CPU layout that measured best for
+    independent jobs (module docstring). Use as a context manager, like any executor."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    import jax
+
+    ctx = mp.get_context("spawn")   # no fork of a process whose XLA runtime has threads
+    counter = ctx.Value("i", 0)
+    return ProcessPoolExecutor(num_workers, mp_context=ctx, initializer=_init_one_core_worker,
+                               initargs=(counter, jax.config.jax_compilation_cache_dir))
+
+
 __all__ = ["CPU_FLAGS", "apply_default_flags", "applied_flags", "enable_compilation_cache", "cache_dir",
-           "pin_to_one_core"]
+           "pin_to_one_core", "available_cores", "one_core_pool"]

@@ -50,3 +50,15 @@ def test_a_rerun_reuses_finished_rows(smoke_run, tmp_path):
     assert fingerprint(spec) != fingerprint({**spec, "seed": 4})
     saved = json.loads((out / "rows" / "proposed.json").read_text())
     assert saved["fingerprint"] == fingerprint(spec)
+
+
+@pytest.mark.slow
+def test_rows_in_worker_processes_match_rows_in_this_process(smoke_run, tmp_path):
+    """--workers only moves rows between processes (one XLA thread each): same numbers."""
+    _, res = smoke_run
+    table1.main(["--smoke", "--out", str(tmp_path), "--no-progress", "--seed", "3", "--workers", "1"])
+    alone = json.loads((tmp_path / "results.json").read_text())
+    assert res["workers"] > 1 or table1.row_workers(0) == 1
+    for a, b in zip(res["rows"], alone["rows"]):
+        for key in ("num_states", "search_ticks", "success_rate", "failures"):
+            assert a[key] == b[key], (a["method"], key)

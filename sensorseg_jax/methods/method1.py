@@ -135,6 +135,17 @@ class Method1Policy(Policy):
         return HeldAction(stage=jnp.int32(NO_STAGE), slot=jnp.int32(-1), primitive=jnp.int32(0),
                           ticks=jnp.int32(self.action_ticks), code=lost_code(obs))
 
+    def compact(self) -> "Method1Policy":
+        """The same policy over its active slots only (padded to a power of two), in their
+        order: the same decisions, fewer ellipsoids to test per tick. Slot numbers change,
+        so keep the full policy where slots are matched to the build (host-side: needs the
+        number of active slots)."""
+        size = 1 << max(int(jnp.sum(self.ells.active)) - 1, 0).bit_length()
+        if size >= self.ells.active.shape[0]:
+            return self
+        order = E.compact_order(self.ells, size)
+        return self.replace(ells=jax.tree.map(lambda a: a[order], self.ells), actions=self.actions[order])
+
     def act(self, carry: HeldAction, obs: Obs, key):
         slot, inside = E.classify(self.ells, obs.x)
         stage = self.ells.rank[slot]

@@ -238,36 +238,18 @@ def local_workers(workers: int, num_batches: int) -> int:
     if workers < 0:
         raise ValueError(f"workers={workers} must be >= 0")
     if workers == 0:
-        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        from sensorseg_jax._xla import available_cores
+
+        workers = available_cores()
     return max(1, min(workers, num_batches))
 
 
-def _worker_init(counter, jax_cache):
-    """In a fresh worker process, before JAX starts: one core (one XLA thread), the parent's cache."""
-    from sensorseg_jax import _xla
-
-    with counter.get_lock():
-        index = counter.value
-        counter.value += 1
-    _xla.pin_to_one_core(index)
-    if jax_cache:
-        import jax
-
-        jax.config.update("jax_compilation_cache_dir", jax_cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-
-
 def _run_on_workers(experiment, todo, record, lost, n_workers: int):
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
-    import jax
+    from sensorseg_jax._xla import one_core_pool
 
-    ctx = mp.get_context("spawn")   # no fork of a process whose XLA runtime has threads
-    counter = ctx.Value("i", 0)
-    cache = jax.config.jax_compilation_cache_dir
-    with ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_worker_init,
-                             initargs=(counter, cache)) as pool:
+    with one_core_pool(n_workers) as pool:
         futures = {pool.submit(execute_batch, experiment, [t.config for t in b.tasks],
                                [t.point.seed for t in b.tasks]): (b, p) for b, p in todo}
         for future in as_completed(futures):
