@@ -251,7 +251,9 @@ class PaperScene(Scene):
                                                jnp.where(robot_out, ROBOT_OUT, RUNNING)))
 
     def step(self, state: SceneState, primitive, params: SoccerParams) -> SceneState:
-        command = self.wheel_table[primitive] * params.max_speed
+        # (left, right) as two [B] lookups under vmap: faster than one [B, 2] gather and its split.
+        command = (self.wheel_table[:, 0][primitive] * params.max_speed,
+                   self.wheel_table[:, 1][primitive] * params.max_speed)
         world = state.world
         start_cs = heading_cos_sin(world.theta)
         cos_sin = start_cs
