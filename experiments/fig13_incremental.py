@@ -67,6 +67,12 @@ def add_method2_args(parser):
     parser.add_argument("--max-action-ticks", type=positive_int, default=d.max_action_ticks,
                         help="cap on one action's length in ticks (an action lasts until the state "
                              "changes, or this many ticks); 500 = a whole trial, i.e. no cap")
+    parser.add_argument("--tie-break", default=d.tie_break, choices=m2.TIE_BREAKS,
+                        help="greedy choice among actions of equal Q (e.g. the untried ones, Q = 0): a "
+                             "random one, or the first in index order (forward first)")
+    parser.add_argument("--q-init", default=d.q_init, choices=m2.Q_INITS,
+                        help="Q of a state-action before any update: 0 ('zero'), or the value of the "
+                             "paper's '-0.1 otherwise' for ever, -0.1 / (1 - gamma) ('otherwise')")
     return parser
 
 
@@ -87,7 +93,8 @@ def build_config(args) -> m2.Method2Config:
     cfg = m2.Method2Config(num_trials=args.trials, action_set=args.action_set,
                            data_capacity=args.data_capacity, region_capacity=args.region_capacity,
                            reward_on=args.reward_on, failure_value=args.failure_value, gamma=args.gamma,
-                           max_action_ticks=args.max_action_ticks, outcome_label=args.outcome_label)
+                           max_action_ticks=args.max_action_ticks, outcome_label=args.outcome_label,
+                           tie_break=args.tie_break, q_init=args.q_init)
     if args.smoke:
         cfg = cfg.replace(data_capacity=min(args.data_capacity, 512), region_capacity=min(args.region_capacity, 16),
                           max_splits=4)

@@ -43,6 +43,8 @@ VARIANTS = {
     "primitives_cap30": ["--action-set", "primitives", "--max-action-ticks", "30"],
     "primitives_cap500": ["--action-set", "primitives", "--max-action-ticks", "500"],
     "cap500": ["--max-action-ticks", "500"],
+    "tie_first": ["--tie-break", "first"],
+    "primitives_tie_first": ["--action-set", "primitives", "--tie-break", "first"],
 }
 
 

@@ -349,3 +349,15 @@ def test_the_experiments_camera_is_the_method2_sections_65_degrees_with_36_as_ab
         st = scene.step(st, 0, params)   # one tick of image delay
         seen.append(bool(st.obs.visible[0]))
     assert seen == [True, False]
+
+
+def test_tie_break_reading_random_or_first():
+    q = jnp.array([-0.3, 0.0, 0.0, -0.1, 0.0])
+    mask = jnp.array([True, True, True, True, False])
+    keys = jax.random.split(jax.random.PRNGKey(0), 64)
+    first = {int(m2.epsilon_greedy(q, mask, k, 0.0, "first")) for k in keys}
+    rand = {int(m2.epsilon_greedy(q, mask, k, 0.0, "random")) for k in keys}
+    assert first == {1}            # the lowest index among the equal best
+    assert rand == {1, 2}          # either of the equal best, never a worse or masked one
+    with pytest.raises(Exception):
+        m2.Method2Config(tie_break="last").validate()

@@ -87,6 +87,8 @@ ACTION_SETS = ("targets", "primitives", "goal")
 REWARD_ON = ("action", "failure", "failure_timeout")
 FAILURE_VALUES = ("forever", "once")
 OUTCOME_LABELS = ("action", "trial", "value")
+TIE_BREAKS = ("random", "first")
+Q_INITS = ("zero", "otherwise")
 
 
 class CapacityError(RuntimeError):
@@ -110,6 +112,8 @@ class Method2Config:
     failure_value: str = static("forever")  # "forever": -0.1 / (1 - gamma); "once": -0.1
     outcome_label: str = static("action")  # policy B's "result": "action" | "trial" | "value" (docstring)
     max_action_ticks: int = 60    # an action that has not left its state by then ends (~2 s)
+    tie_break: str = static("random")  # equal Q: "random" action, or the "first" in index order
+    q_init: str = static("zero")  # Q before any update: 0, or "otherwise": -0.1 / (1 - gamma)
     replan: bool = True           # Eq. (3) every tick; False: once per action, then repeated
     data_capacity: int = static(6144)
     region_capacity: int = static(64)
@@ -129,6 +133,10 @@ class Method2Config:
             raise ParamError(f"failure_value={self.failure_value!r} must be one of {FAILURE_VALUES}")
         if self.outcome_label not in OUTCOME_LABELS:
             raise ParamError(f"outcome_label={self.outcome_label!r} must be one of {OUTCOME_LABELS}")
+        if self.q_init not in Q_INITS:
+            raise ParamError(f"q_init={self.q_init!r} must be one of {Q_INITS}")
+        if self.tie_break not in TIE_BREAKS:
+            raise ParamError(f"tie_break={self.tie_break!r} must be one of {TIE_BREAKS}")
         if self.on_full not in ON_FULL:
             raise ParamError(f"on_full={self.on_full!r} must be one of {ON_FULL}")
         for name in ("data_capacity", "region_capacity", "num_trials", "max_splits", "kmeans_iters"):
@@ -219,10 +227,11 @@ def greedy(q, mask, key=None):
     return jnp.argmax(jnp.where(mask, q + noise, -jnp.inf)).astype(jnp.int32)
 
 
-def epsilon_greedy(q, mask, key, explore):
+def epsilon_greedy(q, mask, key, explore, tie_break: str = "random"):
     k_coin, k_rand, k_tie = jax.random.split(key, 3)
     rand = jnp.argmax(jnp.where(mask, jax.random.uniform(k_rand, q.shape), -1.0)).astype(jnp.int32)
-    return jnp.where(jax.random.uniform(k_coin) < explore, rand, greedy(q, mask, k_tie))
+    best = greedy(q, mask, k_tie if tie_break == "random" else None)
+    return jnp.where(jax.random.uniform(k_coin) < explore, rand, best)
 
 
 # --- Q reuse, Eqs. (4) and (5) ------------------------------------------------------------
@@ -238,13 +247,16 @@ def reuse_weights(T):
     return jnp.where(col > 0, T / jnp.where(col > 0, col, 1.0), 0.0)
 
 
-def reuse_q(Q, T):
+def reuse_q(Q, T, q0=0.0):
     """Eq. (4): Q_new(i, a) = sum_j omega_ji Q_old(j, a). Q is [R, R + ...]; its first R
-    columns are "go to state k" actions and are mapped to the new states the same way."""
+    columns are "go to state k" actions and are mapped to the new states the same way.
+    A new state with no representatives (nothing to reuse) starts at `q0`, the initial Q."""
     R = T.shape[0]
     W = reuse_weights(T)
     q = W.T @ Q
-    return jnp.concatenate([q[:, :R] @ W, q[:, R:]], axis=1)
+    q = jnp.concatenate([q[:, :R] @ W, q[:, R:]], axis=1)
+    empty = jnp.sum(T, axis=0) == 0
+    return jnp.where(empty[:, None], q0, q)
 
 
 def region_targets(data: lm.DataSet, num_regions, region_capacity: int):
@@ -296,6 +308,12 @@ def num_actions(config: Method2Config, num_primitives: int) -> int:
     return config.region_capacity + num_primitives + 1
 
 
+def initial_q(cfg: Method2Config):
+    """Q of a state-action before any experience (`q_init`): 0, or "otherwise": the value of
+    the paper's "-0.1 otherwise" for ever, -0.1 / (1 - gamma) (= a failure's "forever" value)."""
+    return cfg.reward_step / (1.0 - cfg.gamma) if cfg.q_init == "otherwise" else 0.0
+
+
 def init_learner(config: Method2Config, dim: int, num_primitives: int) -> Learner:
     R, M = config.region_capacity, num_primitives
     data = lm.empty_data(config.data_capacity, dim)
@@ -303,7 +321,8 @@ def init_learner(config: Method2Config, dim: int, num_primitives: int) -> Learne
                    models=lm.fit_models(data, R, M, config.split.ridge, config.split.weight_cap),
                    targets=jnp.zeros((R, dim)), target_ok=jnp.zeros(R, bool),
                    goal_view=jnp.zeros(dim), goal_count=jnp.float32(0.0),
-                   Q=jnp.zeros((R, num_actions(config, M))), action_id=jnp.int32(0),
+                   Q=jnp.full((R, num_actions(config, M)), initial_q(config), jnp.float32),
+                   action_id=jnp.int32(0),
                    refused_at=jnp.zeros((R, M)))
 
 
@@ -399,7 +418,7 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             desirable = (v_next > cur_v).astype(jnp.float32) if cfg.outcome_label == "value" else 0.0
             data = lm.label_outcome(L.data, L.action_id, desirable, finish & per_action)
             act_id = L.action_id + finish
-            a_new = epsilon_greedy(Q[r], mask, k_act, cfg.explore)
+            a_new = epsilon_greedy(Q[r], mask, k_act, cfg.explore, config.tie_break)
             cur_a = jnp.where(changed, a_new, cur_a)
             cur_r = jnp.where(changed, r, cur_r)
             cur_v = jnp.where(changed, masked_max(Q[r], mask), cur_v)
@@ -441,7 +460,7 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
                                                       config.max_splits, config.kmeans_iters,
                                                       L.refused_at)
         T = transition_matrix(old, data.region, data.valid, R)
-        Q = jnp.where(nr > L.num_regions, reuse_q(L.Q, T), L.Q)
+        Q = jnp.where(nr > L.num_regions, reuse_q(L.Q, T, initial_q(cfg)), L.Q)
         targets, ok = region_targets(data, nr, R)
         return L.replace(data=data, num_regions=nr, models=models, targets=targets, target_ok=ok,
                          Q=Q, refused_at=refused), stats
@@ -511,6 +530,7 @@ class Method2Policy(Policy):
     explore: jnp.ndarray            # 0: the greedy policy; 0.1: the learner's own behaviour
     action_set: str = static("goal")
     num_neighbours: int = static(0)
+    tie_break: str = static("random")
 
     @classmethod
     def from_learner(cls, learner: Learner, scene: Scene, config: Method2Config,
@@ -523,7 +543,7 @@ class Method2Policy(Policy):
                    max_action_ticks=jnp.asarray(config.max_action_ticks, jnp.int32),
                    replan=jnp.asarray(config.replan), explore=jnp.asarray(explore, jnp.float32),
                    action_set=config.action_set,
-                   num_neighbours=config.num_neighbours)
+                   num_neighbours=config.num_neighbours, tie_break=config.tie_break)
 
     @property
     def num_primitives(self) -> int:
@@ -542,9 +562,11 @@ class Method2Policy(Policy):
         changed = (r != carry.state) | (carry.ticks >= self.max_action_ticks)
         mask = action_mask(self.action_set, self.targets, self.target_ok, r, z, obs.observed,
                            self.goal_count > 0, self.num_primitives, self.num_neighbours)
-        # Ties broken at random, as the learner's own greedy choice does (epsilon_greedy).
-        a = jnp.where(changed, jnp.where(self.explore > 0, epsilon_greedy(self.Q[r], mask, key, self.explore),
-                                         greedy(self.Q[r], mask, key)), carry.action)
+        # Ties broken as the learner's own greedy choice does (epsilon_greedy, tie_break).
+        tie_key = key if self.tie_break == "random" else None
+        a = jnp.where(changed, jnp.where(self.explore > 0,
+                                         epsilon_greedy(self.Q[r], mask, key, self.explore, self.tie_break),
+                                         greedy(self.Q[r], mask, tie_key)), carry.action)
         prim = jnp.where(changed | self.replan,
                          primitive_for(a, r, z, self.models, self.targets, self.goal_view), carry.primitive)
         return prim, M2Carry(state=r, action=a, ticks=jnp.where(changed, 1, carry.ticks + 1),
