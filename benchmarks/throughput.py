@@ -41,15 +41,18 @@ from experiments.common import finish
 from sensorseg_jax.scenes import RUNNING, make_scene
 
 BATCHES = (1024, 4096, 16384)
-LIMITS = ("CPU: XLA compiles the step into 58 elementwise loop fusions and recomputes shared "
-          "subexpressions in several of them (the heading's cos/sin series in ~10); the camera model is "
-          "~60 % of the step, its five-feature concatenation and the [B, 2] state transposes are the "
-          "costliest fusions (per-fusion profile, --xla_cpu_enable_xprof_traceme). Rewrites with scalar "
-          "components (45 fusions) ran 1.6-2.9x slower: XLA then fuses the camera into the [B, 5] "
-          "concatenate, an unvectorised loop. The C reference is one auto-vectorised loop (one thread): "
-          "the same arithmetic without the recomputation. NumPy pays one pass over memory per array op. "
-          "Terminal envs are computed and frozen, like in every batched rollout. Wall-clock ratios swing "
-          "with the machine's load; per-CPU-second ones are steadier.")
+LIMITS = ("CPU: XLA compiles the step into ~58 elementwise loop fusions. The costliest are the "
+          "transposes between the [k, B] layout it computes in and the [B, k] state it stores (x, visible, "
+          "side, the [B, 2] world fields), and the five-feature concatenation. Layout-only rewrites give a "
+          "few % each (the side memory as one strided slice, the wheel commands as two [B] lookups); "
+          "storing the state batch-minor saves ~6 %; scalar-component rewrites of the camera run 2-15x "
+          "slower, because XLA then fuses the camera into a [B, k] output and recomputes it there. A gather "
+          "or a loop-carried value is a fusion barrier: the same recomputation made the Q-learning tick "
+          "3x slower until restarts moved to the next tick (sensorseg_jax/learning/qlearning.py). The C "
+          "reference is one auto-vectorised loop (one thread): the same arithmetic without the "
+          "recomputation. NumPy pays one pass over memory per array op. Terminal envs are computed and "
+          "frozen, like in every batched rollout. Wall-clock ratios swing with the machine's load; "
+          "per-CPU-second ones are steadier.")
 
 
 def bench_jax(scene, params, starts, prims, repeats):

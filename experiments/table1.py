@@ -7,7 +7,9 @@ Rows (all evaluated on the same `--trials` starts drawn from `--seed`):
   proposed       method 1, actions repeated until the target zone (up to action_ticks)
   fixed_length   method 1 with a fixed action length of one 33 ms tick
 Each finished row is saved under DIR/rows/ at once; a rerun with the same settings
-reuses it (so a killed run resumes), `--fresh` recomputes everything.
+reuses it (so a killed run resumes), `--fresh` recomputes everything. The rows run side by
+side, one process per core with one XLA thread each (`--workers`, default one per core);
+`--workers 1` runs them one after another in this process. The numbers are the same.
 """
 from __future__ import annotations
 

@@ -22,7 +22,8 @@ One core, one XLA thread
     `pin_to_one_core(core)` restricts this process to one core before JAX starts, so XLA
     sizes its intra-op pool to one thread: on the loaded 2-core machine that ran the step
     1.6-1.75x more env-ticks per CPU second than the default pool (flags_ab.json).
-    `experiments.sweep`'s local backend runs one such process per core.
+    `one_core_pool(n)` starts n such worker processes, one per core: `experiments.sweep`'s
+    local backend runs its batches on them, `experiments.table1` its rows.
 """
 from __future__ import annotations
 

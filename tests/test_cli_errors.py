@@ -100,8 +100,9 @@ COUNT_CASES = {
     "benchmarks.throughput": [(["--repeats", "0"], "argument --repeats: 0 must be an int >= 1")],
     "benchmarks.xla_flags_ab": [(["--batch", "0"], "argument --batch: 0 must be an int >= 1")],
     "benchmarks.mjx_throughput": [(["--ticks", "0"], "argument --ticks: 0 must be an int >= 1")],
+    "benchmarks.table1_timing": [(["--smoke", "--nosuch"], "unrecognized arguments: --nosuch")],
 }
-NO_SEED = {"benchmarks.xla_flags_ab"}   # no --seed flag: nothing random to seed
+NO_SEED = {"benchmarks.xla_flags_ab", "benchmarks.table1_timing"}   # no --seed flag: nothing random to seed
 
 
 def _grid(tmp_path, name, text):
