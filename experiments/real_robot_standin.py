@@ -72,7 +72,8 @@ def parse(argv=None):
 def method2_config(args) -> m2.Method2Config:
     cfg = m2.Method2Config(num_trials=args.trials, eps=args.eps, action_set=args.action_set,
                            reward_on=args.reward_on, failure_value=args.failure_value, gamma=args.gamma,
-                           max_action_ticks=args.max_action_ticks, outcome_label=args.outcome_label)
+                           max_action_ticks=args.max_action_ticks, outcome_label=args.outcome_label,
+                           tie_break=args.tie_break, q_init=args.q_init)
     if args.smoke:
         cfg = cfg.replace(data_capacity=512, region_capacity=16, max_splits=4)
     return cfg.validate()

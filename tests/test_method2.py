@@ -361,3 +361,24 @@ def test_tie_break_reading_random_or_first():
     assert rand == {1, 2}          # either of the equal best, never a worse or masked one
     with pytest.raises(Exception):
         m2.Method2Config(tie_break="last").validate()
+
+
+def test_q_init_reading_and_eq4_for_a_state_without_representatives():
+    cfg = m2.Method2Config(gamma=0.9, q_init="otherwise").validate()
+    assert float(m2.initial_q(cfg)) == pytest.approx(-1.0)          # -0.1 / (1 - 0.9)
+    assert float(m2.initial_q(cfg.replace(q_init="zero"))) == 0.0
+    L = m2.init_learner(cfg.replace(region_capacity=4, data_capacity=16), 5, 8)
+    np.testing.assert_allclose(np.asarray(L.Q), -1.0)
+    # Eq. (4): old state 0 splits into new states 0 and 1; new state 2 has no representatives.
+    T = jnp.zeros((3, 3)).at[0, 0].set(2.0).at[0, 1].set(1.0)
+    Q = jnp.arange(3 * 5, dtype=jnp.float32).reshape(3, 5)
+    Qn = np.asarray(m2.reuse_q(Q, T, -1.0))
+    np.testing.assert_allclose(Qn[0, 3:], Q[0, 3:])
+    np.testing.assert_allclose(Qn[1, 3:], Q[0, 3:])
+    np.testing.assert_allclose(Qn[2], -1.0)
+    # With "otherwise" a step of -0.1 to a state still at the initial value leaves Q there:
+    # the initial value is the fixed point of "-0.1 for ever" (an untried action is not optimistic).
+    q0 = float(m2.initial_q(cfg))
+    assert -0.1 + cfg.gamma * q0 == pytest.approx(q0)
+    with pytest.raises(Exception):
+        m2.Method2Config(q_init="optimistic").validate()

@@ -104,7 +104,7 @@ class Method2Config:
     lost_value: float = 2.0       # |constant| given to the features of an object out of view
     split: lm.SplitRule = lm.SplitRule()
     alpha: float = 0.25           # Q-learning rate
-    gamma: float = 0.99           # discount (0.9 made wandering and failing cost the same)
+    gamma: float = 0.9            # discount (module docstring: measured against 0.95 and 0.99)
     explore: float = 0.1          # random action 10 % of the time
     reward_goal: float = 1.0
     reward_step: float = -0.1     # the paper's "-0.1 otherwise"; where it is paid: `reward_on`
@@ -113,7 +113,7 @@ class Method2Config:
     outcome_label: str = static("action")  # policy B's "result": "action" | "trial" | "value" (docstring)
     max_action_ticks: int = 60    # an action that has not left its state by then ends (~2 s)
     tie_break: str = static("random")  # equal Q: "random" action, or the "first" in index order
-    q_init: str = static("zero")  # Q before any update: 0, or "otherwise": -0.1 / (1 - gamma)
+    q_init: str = static("otherwise")  # Q before any update: -0.1 / (1 - gamma) ("otherwise"), or 0
     replan: bool = True           # Eq. (3) every tick; False: once per action, then repeated
     data_capacity: int = static(6144)
     region_capacity: int = static(64)
