@@ -42,7 +42,7 @@ def make_starts(scene: Scene, params, num_trials: int, seed: int) -> SceneState:
     """The evaluation starts: `num_trials` paper-style starts from `seed`."""
     num_trials = check_batch_size("num_trials", num_trials)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 0x5EED)
-    return jax.jit(lambda k: scene.reset_batch(k, params, num_trials))(key)
+    return _jitted(_make_starts_fn, scene, params, num_trials)(key)
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -66,13 +66,11 @@ def policy_input(policy, state: SceneState):
     return state if getattr(policy, "sees_state", False) else state.obs
 
 
-def run_trials(scene: Scene, params, starts: SceneState, policy, seed: int = 0, record: bool = False):
-    """Run `policy` from each start until every trial has ended. Jitted; returns final states.
+def _make_starts_fn(scene: Scene, params, num_trials: int):
+    return lambda k: scene.reset_batch(k, params, num_trials)
 
-    record=True also returns the last `RECENT_WINDOW` primitives of each trial, int8[n, W],
-    slot t % W holding the primitive chosen at tick t (for `summarize`). The record is a
-    side output only: the final states are the same either way.
-    """
+
+def _run_trials_fn(scene: Scene, params, record: bool):
     def run(starts, policy, key):
         carry0 = jax.vmap(policy.init)(policy_input(policy, starts))
         n = starts.t.shape[0]
@@ -96,7 +94,36 @@ def run_trials(scene: Scene, params, starts: SceneState, policy, seed: int = 0, 
         final, _, _, _, recent = jax.lax.while_loop(cond, body, (starts, carry0, key, jnp.int32(0), recent0))
         return (final, recent) if record else final
 
-    return jax.jit(run)(starts, policy, jax.random.PRNGKey(seed))
+    return run
+
+
+_JITTED: dict = {}
+
+
+def _jitted(make, scene: Scene, params, *static):
+    """One jitted function per (scene, params, ...): a repeated evaluation (Q-learning's
+    validations, every row's trials) reuses it instead of tracing and lowering it again.
+    Params that cannot be hashed (arrays in them) get a fresh one each time."""
+    try:
+        key = (make, id(scene), params, static)
+        hash(key)
+    except TypeError:
+        return jax.jit(make(scene, params, *static))
+    if key not in _JITTED or _JITTED[key][0] is not scene:
+        if len(_JITTED) >= 64:
+            _JITTED.clear()
+        _JITTED[key] = (scene, jax.jit(make(scene, params, *static)))
+    return _JITTED[key][1]
+
+
+def run_trials(scene: Scene, params, starts: SceneState, policy, seed: int = 0, record: bool = False):
+    """Run `policy` from each start until every trial has ended. Jitted; returns final states.
+
+    record=True also returns the last `RECENT_WINDOW` primitives of each trial, int8[n, W],
+    slot t % W holding the primitive chosen at tick t (for `summarize`). The record is a
+    side output only: the final states are the same either way.
+    """
+    return _jitted(_run_trials_fn, scene, params, bool(record))(starts, policy, jax.random.PRNGKey(seed))
 
 
 def window_stats(recent, ticks):
