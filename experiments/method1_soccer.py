@@ -57,7 +57,7 @@ def main(argv=None):
     built = M.build(scene, params, cfg, jax.random.fold_in(jax.random.PRNGKey(args.seed), 1))
     summary = M.summary(scene, cfg, built)
     starts = ev.make_starts(scene, params, args.trials, args.seed)
-    result = ev.evaluate(scene, params, starts, built.policy)
+    result = ev.evaluate(scene, params, starts, built.policy.compact())
 
     args.out.mkdir(parents=True, exist_ok=True)
     if args.scene == "paper":
