@@ -41,25 +41,54 @@ otherwise"), each a field, settled by `experiments.method2_readings` (600 learni
 1000 greedy trials, seed 0, 65 deg camera; "L20": successes in the last 20 trials while
 learning, mean over trials 491-600; results/method2_readings/results.json):
   - `reward_on` = "action" (default): -0.1 for every action that does not score; with
-    `failure_value` = "forever" a failure is worth -0.1 / (1 - gamma) = -10 at gamma 0.99, the
-    "-0.1 otherwise" of all the trials that would have followed. L20 7.2 %, greedy 17.7 %.
-    "failure" (-0.1 only at a ball or robot out, once): L20 10.3 %, greedy 4.5 %;
-    "failure_timeout" (time-outs too): 7.3 % / 0.0 %; "action" with a failure worth -0.1
-    once: 0 % / 0 %, every greedy trial drives the robot out of the field (leaving is the
-    cheapest way to stop paying -0.1 per action).
-  - `gamma` = 0.99 (0.9: L20 5.1 %, greedy 5.2 %).
+    `failure_value` = "forever" a failure is worth -0.1 / (1 - gamma) (-1 at gamma 0.9, -10 at
+    0.99), the "-0.1 otherwise" of all the trials that would have followed. At gamma 0.99,
+    zero init: L20 7.2 %, greedy 17.7 %. "failure" (-0.1 only at a ball or robot out, once):
+    L20 10.3 %, greedy 4.5 % (4 seeds: 6.6 % / 3.5 %); "failure_timeout" (time-outs too):
+    7.3 % / 0.0 %; "action" with a failure worth -0.1 once: 0 % / 0 %, every greedy trial
+    drives the robot out of the field (leaving is the cheapest way to stop paying -0.1).
+  - `q_init` = "otherwise" (default): Q of every state-action before any update, and of a
+    state Eq. (4) has nothing to give (no representatives), is -0.1 / (1 - gamma), the value of
+    "-0.1 otherwise" for ever; "zero": Q = 0. The paper gives no initial Q. Why it matters
+    (diagnosis, results/method2_readings/multiseed.txt): with Q = 0 every value decays from
+    0 towards about -0.1 / (1 - gamma), by alpha (1 - gamma) of the gap per update, a time
+    constant of 400 updates per state-action at gamma 0.99. After 600 trials the values of a
+    state still differ mostly by how often each action was tried (all near -5.7 in seed 0,
+    within 0.2), so the greedy choice is the least-updated action, often the worst one
+    (seed 0: "backward" with ball and goal in view, which drives the robot out), and the
+    greedy policy changes from snapshot to snapshot: 2.0, 0.0, 17.2, 3.7, 3.5 % greedy
+    success (400 trials each) after 150, 300, 600, 900, 1110 trials of one run. The 17.7 % of
+    the first 600-trial probe was such a snapshot; the 1110-trial run scored 3.6 %. Starting
+    at the fixed point of "-0.1 for ever", an untried action is not optimistic, failures and
+    loops stay where they started, and only what led to a goal rises (the same dynamics as
+    method 1's Q-learning with reward 1 for a goal and 0 otherwise, shifted).
+  - `gamma` = 0.9 (default since the q_init diagnosis). Measured over 4 seeds (vmapped
+    learners, 600 trials, L20 here = success over learning trials 491-600, greedy over 300
+    starts per seed, `experiments.method2_multiseed`): zero init, gamma 0.99: L20 4.3 %,
+    greedy 2.7 %; zero, 0.95: 9.5 % / 1.0 %; zero, 0.9: 8.4 % / 10.7 %; "otherwise", 0.99:
+    8.0 % / 7.2 %; "otherwise", 0.9: 8.2 % / 12.0 % (per seed 0.3-27 %). A smaller gamma also
+    makes a loop lose 10 % of its value per action instead of 1 %.
+  - `tie_break` = "random" (greedy choice among equal Q at random; "first": the lowest index,
+    i.e. "forward" first among untried primitives). Measured at gamma 0.99, zero init (single
+    runs): "first" L20 4.5 %, greedy 0.1 %; "primitives" with "first" 13.9 % / 8.3 % (with
+    "random" 2.4 % / 25.8 %). The greedy policy's own tie-break made no difference: the base
+    probe repeated with random ties gave the same 17.7 % to the trial.
+  - the split threshold `SplitRule.var_threshold` = 5e-3 (the paper: "a certain threshold"):
+    the residual variances of the models (n >= 16) after 200 trials have median 2.1e-3, 90th
+    percentile 3.0e-3. 1e-3 gives 31-43 states and no better learning (4 seeds, zero init,
+    0.99: 7.3 % / 4.2 %; "otherwise", 0.9: 5.9 % / 5.0 %): finer memoryless states do not help.
   - `action_set` = "goal" (Eq. (3) with s_d = the goal view, next to the 8 repeated
     primitives): L20 7.2 %, greedy 17.7 %; "primitives" (the 8 primitives only): 2.4 % /
-    25.8 %; "targets" (Eq. (3) towards another state's centroid): 0 % / 0 %. "goal" is kept:
-    it is better on the paper's own measure (L20) and it is the only set that uses Eq. (3).
+    25.8 % (4 seeds at gamma 0.9, zero init: 9.8 % / 4.9 %); "targets" (Eq. (3) towards
+    another state's centroid): 0 % / 0 %. "goal" is kept: it is the only set that uses Eq. (3).
   - `max_action_ticks` = 60 (30: L20 7.3 %, greedy 0.1 %; 500, i.e. no cap: 15.2 % / 2.2 %).
   - `outcome_label` = "action" (policy B's "desirable or undesirable result": did this action
     score); "value" (did it lead to a state of higher max Q): L20 7.1 %, greedy 12.7 %;
     "trial" (did its trial score) is implemented but was not measured.
   - the camera (the experiments' --fov, scene param): 65 deg, the method 2 section's "narrow
     angle of view"; 36 deg (method 1's): L20 14.5 %, greedy 7.3 %, 43 states.
-Single runs: differences of a few points are within the run-to-run noise. (All but the
-"value" probe ran before the greedy policy broke Q ties at random.)
+Single-run probes (seed 0, gamma 0.99, zero init unless said): differences of a few points,
+and greedy differences of 10 or more, are within the run-to-run noise.
 
 The data of each finished action are labelled "led to the goal" or "led elsewhere" (policy B); the
 models are refitted and regions split (policies A and B, `local_models.segment`);
