@@ -25,13 +25,12 @@ import numpy as np
 
 from experiments.common import base_parser, finish, nonneg_int, positive_int, run_cli
 from sensorseg_jax import timing as TM
-from sensorseg_jax._xla import available_cores, enable_compilation_cache, one_core_pool
+from sensorseg_jax._xla import enable_compilation_cache, one_core_pool, worker_count
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.learning.policy import EpsilonPolicy
 from sensorseg_jax.methods import grid as G
 from sensorseg_jax.methods import method1 as M
-from sensorseg_jax.params import ParamError
 from sensorseg_jax.plotting.states import table1_figure
 from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene, scene_names
@@ -146,13 +145,6 @@ def _row_job(cfg: Table1Config, seed: int, method: str, path: Path, fresh: bool)
                        lambda: _row_compute(cfg, seed, method), fresh)
 
 
-def row_workers(workers: int) -> int:
-    """Processes for the rows: `workers`, or with 0 one per available core (at most one per row)."""
-    if workers < 0:
-        raise ParamError(f"workers={workers} must be >= 0")
-    return max(1, min(workers or available_cores(), len(METHODS)))
-
-
 def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progress: bool = True,
              workers: int = 1):
     """Run (or reload) every row; each finished row is written at once.
@@ -164,7 +156,7 @@ def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progr
     from tqdm.auto import tqdm
 
     paths = {m: out / "rows" / f"{m}.json" for m in METHODS}
-    n = row_workers(workers)
+    n = worker_count(workers, len(METHODS))
     bar = tqdm(total=len(METHODS), desc="Table 1", unit="row", disable=not progress)
     if n == 1:
         rows = []
@@ -236,7 +228,7 @@ def main(argv=None):
     total = time.perf_counter() - started
     payload = {"rows": rows, "paper": PAPER, "config": cfg, "seed": args.seed, "smoke": args.smoke,
                "total_wall_seconds": total, "compilation_cache": None if cache is None else str(cache),
-               "workers": row_workers(args.workers),
+               "workers": worker_count(args.workers, len(METHODS)),
                # this process's compile time, plus the rows' own where they ran in worker processes
                "compile_seconds": TM.compile_seconds_between(0.0, time.time())
                + sum(r["timing"]["compile_s"] for r in rows if r.get("process") not in (None, os.getpid()))}

@@ -103,6 +103,14 @@ def available_cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+def worker_count(workers: int, num_jobs: int) -> int:
+    """Processes for `num_jobs` independent jobs: `workers`, or with 0 one per available core;
+    never more than the jobs, at least one."""
+    if workers < 0:
+        raise ValueError(f"workers={workers} must be >= 0")
+    return max(1, min(workers or available_cores(), num_jobs))
+
+
 def _init_one_core_worker(counter, jax_cache):
     """In a fresh worker process, before JAX starts: its own core (one XLA thread), the parent's cache."""
     with counter.get_lock():
@@ -132,4 +140,4 @@ def one_core_pool(num_workers: int):
 
 
 __all__ = ["CPU_FLAGS", "apply_default_flags", "applied_flags", "enable_compilation_cache", "cache_dir",
-           "pin_to_one_core", "available_cores", "one_core_pool"]
+           "pin_to_one_core", "available_cores", "worker_count", "one_core_pool"]

@@ -4,6 +4,7 @@ import json
 import pytest
 
 from experiments import table1
+from sensorseg_jax._xla import worker_count
 from sensorseg_jax.results import fingerprint
 
 
@@ -58,7 +59,7 @@ def test_rows_in_worker_processes_match_rows_in_this_process(smoke_run, tmp_path
     _, res = smoke_run
     table1.main(["--smoke", "--out", str(tmp_path), "--no-progress", "--seed", "3", "--workers", "1"])
     alone = json.loads((tmp_path / "results.json").read_text())
-    assert res["workers"] > 1 or table1.row_workers(0) == 1
+    assert res["workers"] > 1 or worker_count(0, 3) == 1
     for a, b in zip(res["rows"], alone["rows"]):
         for key in ("num_states", "search_ticks", "success_rate", "failures"):
             assert a[key] == b[key], (a["method"], key)

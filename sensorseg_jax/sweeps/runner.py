@@ -235,13 +235,9 @@ def run_sweep(experiment: Experiment, points: Sequence[Point], out, *, backend: 
 
 def local_workers(workers: int, num_batches: int) -> int:
     """How many processes the local backend runs: `workers`, or with 0 one per available core."""
-    if workers < 0:
-        raise ValueError(f"workers={workers} must be >= 0")
-    if workers == 0:
-        from sensorseg_jax._xla import available_cores
+    from sensorseg_jax._xla import worker_count
 
-        workers = available_cores()
-    return max(1, min(workers, num_batches))
+    return worker_count(workers, num_batches)
 
 
 def _run_on_workers(experiment, todo, record, lost, n_workers: int):
