@@ -96,6 +96,12 @@ def classify(ells: Ellipsoids, x):
     return slot, any_inside
 
 
+def compact_size(ells: Ellipsoids) -> int:
+    """The number of active slots rounded up to a power of two (host-side): a compact size
+    that keeps the number of distinct compiled shapes small."""
+    return 1 << max(int(jnp.sum(ells.active)) - 1, 0).bit_length()
+
+
 def compact_order(ells: Ellipsoids, size: int):
     """Slot indices with the active ones first, cut to `size`."""
     return jnp.argsort(~ells.active, stable=True)[:size].astype(jnp.int32)

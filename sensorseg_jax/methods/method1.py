@@ -140,7 +140,7 @@ class Method1Policy(Policy):
         order: the same decisions, fewer ellipsoids to test per tick. Slot numbers change,
         so keep the full policy where slots are matched to the build (host-side: needs the
         number of active slots)."""
-        size = 1 << max(int(jnp.sum(self.ells.active)) - 1, 0).bit_length()
+        size = E.compact_size(self.ells)
         if size >= self.ells.active.shape[0]:
             return self
         order = E.compact_order(self.ells, size)
@@ -538,15 +538,13 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
         if data is not None:
             bs, data = stage(bs, data, cover_x)
         else:
-            size = 1 << max(int(bs.ells.active.sum()) - 1, 0).bit_length()  # next power of two
-            bs = stage(bs, k, cover_x, E.compact_order(bs.ells, size))
+            bs = stage(bs, k, cover_x, E.compact_order(bs.ells, E.compact_size(bs.ells)))
         bar.update(1)
         bar.set_postfix(states=int(bs.ells.active.sum()), coverage=f"{float(bs.coverage[max(int(bs.num_stages) - 1, 0)]):.3f}")
         if bool(bs.finished):
             break
     bar.close()
-    size = 1 << max(int(bs.ells.active.sum()) - 1, 0).bit_length()
-    lost_out = jax.jit(make_lost_actions(scene, params, config))(E.compact(bs.ells, size), k_lost)
+    lost_out = jax.jit(make_lost_actions(scene, params, config))(E.compact(bs.ells, E.compact_size(bs.ells)), k_lost)
     return _finish(scene, config, bs, lost_out, explore_ticks)
 
 
