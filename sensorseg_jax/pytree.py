@@ -23,7 +23,8 @@ def pytree_dataclass(cls):
     meta = [f.name for f in fields if f.metadata.get("static", False)]
     data = [f.name for f in fields if not f.metadata.get("static", False)]
     jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
-    cls.replace = lambda self, **changes: dataclasses.replace(self, **changes)
+    if "replace" not in cls.__dict__:   # a class may define its own (e.g. to keep derived fields)
+        cls.replace = lambda self, **changes: dataclasses.replace(self, **changes)
     return cls
 
 

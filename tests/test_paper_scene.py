@@ -380,3 +380,20 @@ def test_heading_trig_series_are_float32_accurate():
     rc, rs = rotate_cos_sin((jnp.cos(base), jnp.sin(base)), jnp.asarray(angle))
     np.testing.assert_allclose(np.asarray(rc), np.cos(0.7 + angle.astype(np.float64)), atol=3e-7)
     np.testing.assert_allclose(np.asarray(rs), np.sin(0.7 + angle.astype(np.float64)), atol=3e-7)
+
+
+def test_world_keeps_its_heading_cos_sin_derived_from_theta():
+    """The stored cos / sin of the heading follow theta through steps and through `replace`."""
+    from sensorseg_jax.scenes.paper import heading_cos_sin
+
+    s = jax.jit(lambda k: SCENE.reset_batch(k, P, 256))(jax.random.PRNGKey(3))
+    prims = jax.random.randint(jax.random.PRNGKey(4), (30, 256), 0, SCENE.num_primitives)
+    s = jax.jit(lambda s, ps: jax.lax.scan(lambda c, a: (SCENE.step_batch(c, a, P), None), s, ps)[0])(s, prims)
+    w = s.world
+    c, sn = jax.vmap(heading_cos_sin)(w.theta)
+    # The same function under another jit: XLA may contract to FMA differently, so 1 ulp.
+    np.testing.assert_allclose(np.asarray(w.cos_theta), np.asarray(c), rtol=0, atol=1.2e-7)
+    np.testing.assert_allclose(np.asarray(w.sin_theta), np.asarray(sn), rtol=0, atol=1.2e-7)
+    np.testing.assert_allclose(np.asarray(w.cos_theta), np.cos(np.asarray(w.theta, np.float64)), atol=2e-7)
+    turned = w.replace(theta=-w.theta)
+    np.testing.assert_allclose(np.asarray(turned.sin_theta), -np.asarray(w.sin_theta), atol=2e-7)

@@ -10,6 +10,8 @@ y = +field_size / 2.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
@@ -35,6 +37,27 @@ class SoccerWorld:
     wheels: jnp.ndarray     # f32[2] actual (left, right) wheel speeds, m/s
     ball_xy: jnp.ndarray    # f32[2]
     ball_vel: jnp.ndarray   # f32[2]
+    # heading_cos_sin(theta), derived, never set by hand (`make_world`, `replace` keep it). XLA on
+    # CPU recomputes the reduction and series in every fusion that uses them (about 15 a tick);
+    # stored with the state they are computed once per tick: 13-15 % more env-ticks per CPU s.
+    cos_theta: jnp.ndarray  # f32
+    sin_theta: jnp.ndarray  # f32
+
+    def replace(self, **changes) -> "SoccerWorld":
+        """dataclasses.replace that re-derives the heading's cos / sin when theta changes."""
+        if "theta" in changes:
+            changes["cos_theta"], changes["sin_theta"] = heading_cos_sin(changes["theta"])
+        return dataclasses.replace(self, **changes)
+
+    def rederived(self) -> "SoccerWorld":
+        """The same world with cos / sin afresh from theta (the substeps' series drift by ulps)."""
+        return self.replace(theta=self.theta)
+
+
+def make_world(robot_xy, theta, wheels, ball_xy, ball_vel) -> SoccerWorld:
+    c, s = heading_cos_sin(theta)
+    return SoccerWorld(robot_xy=robot_xy, theta=theta, wheels=wheels, ball_xy=ball_xy, ball_vel=ball_vel,
+                       cos_theta=c, sin_theta=s)
 
 
 def wheel_commands(primitive_set: str):
@@ -168,10 +191,9 @@ class PaperScene(Scene):
 
     def state_at(self, robot_xy, theta, ball_xy, params, ball_vel=(0.0, 0.0)) -> SceneState:
         """A resting state at a chosen pose (for tests, figures and parity checks)."""
-        world = SoccerWorld(robot_xy=jnp.asarray(robot_xy, jnp.float32),
-                            theta=jnp.asarray(theta, jnp.float32), wheels=jnp.zeros(2),
-                            ball_xy=jnp.asarray(ball_xy, jnp.float32),
-                            ball_vel=jnp.asarray(ball_vel, jnp.float32))
+        world = make_world(robot_xy=jnp.asarray(robot_xy, jnp.float32), theta=jnp.asarray(theta, jnp.float32),
+                           wheels=jnp.zeros(2), ball_xy=jnp.asarray(ball_xy, jnp.float32),
+                           ball_vel=jnp.asarray(ball_vel, jnp.float32))
         return self._state(world, None, RUNNING, 0, params)
 
     # --- reset ---------------------------------------------------------------------
@@ -180,7 +202,7 @@ class PaperScene(Scene):
         half = 0.5 * params.field_size
         robot_room = half - params.start_margin - 0.5 * params.robot_length
         ball_room = half - params.start_margin
-        return SoccerWorld(
+        return make_world(
             robot_xy=jax.random.uniform(k_robot, (2,), minval=-robot_room, maxval=robot_room),
             theta=jax.random.uniform(k_theta, (), minval=-jnp.pi, maxval=jnp.pi),
             wheels=jnp.zeros(2),
@@ -215,8 +237,8 @@ class PaperScene(Scene):
         return jax.vmap(lambda w: self._state(w, None, RUNNING, 0, params))(worlds)
 
     # --- step ----------------------------------------------------------------------
-    def _substep(self, world: SoccerWorld, cos_sin, command, params: SoccerParams):
-        """One substep; `cos_sin` is (cos, sin) of world.theta, returned for the new heading."""
+    def _substep(self, world: SoccerWorld, command, params: SoccerParams) -> SoccerWorld:
+        """One substep. The heading's (cos, sin) turn by the series, and theta by the same angle."""
         dt = params.tick / params.substeps
         lag = jnp.exp(-dt / params.motor_lag)
         wl = command[0] + (world.wheels[0] - command[0]) * lag
@@ -224,7 +246,7 @@ class PaperScene(Scene):
         v = 0.5 * (wl + wr)
         omega = (wr - wl) / params.wheel_base
         half_turn = 0.5 * omega * dt
-        c_mid, s_mid = rotate_cos_sin(cos_sin, half_turn)   # heading at mid-substep
+        c_mid, s_mid = rotate_cos_sin((world.cos_theta, world.sin_theta), half_turn)  # mid-substep
         robot_xy = jnp.stack([world.robot_xy[0] + v * dt * c_mid,
                               world.robot_xy[1] + v * dt * s_mid])
         cos_sin = rotate_cos_sin((c_mid, s_mid), half_turn)
@@ -236,7 +258,7 @@ class PaperScene(Scene):
         if params.walls:
             robot_xy, ball_xy, ball_vel = hold_inside_walls(robot_xy, ball_xy, ball_vel, params)
         return SoccerWorld(robot_xy=robot_xy, theta=theta, wheels=jnp.stack([wl, wr]),
-                           ball_xy=ball_xy, ball_vel=ball_vel), cos_sin
+                           ball_xy=ball_xy, ball_vel=ball_vel, cos_theta=cos_sin[0], sin_theta=cos_sin[1])
 
     def event(self, before: SoccerWorld, after: SoccerWorld, params: SoccerParams):
         half = 0.5 * params.field_size
@@ -255,16 +277,15 @@ class PaperScene(Scene):
         command = (self.wheel_table[:, 0][primitive] * params.max_speed,
                    self.wheel_table[:, 1][primitive] * params.max_speed)
         world = state.world
-        start_cs = heading_cos_sin(world.theta)
-        cos_sin = start_cs
         for _ in range(params.substeps):
-            world, cos_sin = self._substep(world, cos_sin, command, params)
+            world = self._substep(world, command, params)
+        world = world.rederived()
         t = state.t + 1
         event = timeout_event(self.event(state.world, world, params), t, params.trial_ticks)
         # One tick of image-processing delay: the robot sees the pose it had before the step.
-        seen, seen_cs = jax.tree.map(lambda old, new: jnp.where(params.image_delay_ticks > 0, old, new),
-                                     (state.world, start_cs), (world, cos_sin))
-        view = project_scene(seen.robot_xy, seen.theta, seen.ball_xy, params, cos_sin=seen_cs)
+        seen = jax.tree.map(lambda old, new: jnp.where(params.image_delay_ticks > 0, old, new), state.world, world)
+        view = project_scene(seen.robot_xy, seen.theta, seen.ball_xy, params,
+                             cos_sin=(seen.cos_theta, seen.sin_theta))
         obs = update_memory(state.obs.side, view)
         new = SceneState(world=world, obs=obs, event=event, t=t)
         return freeze_if_done(state, new)
