@@ -10,6 +10,8 @@ NumPy: `benchmarks.numpy_step` on the same starts and primitives, in the same ru
 C: `benchmarks/c_step` (a plain C loop of the same tick, auto-vectorised, one thread),
 built with the system C compiler at run time and skipped with a message without one;
 `ratio_vs_c` is how many times the C loop's rate the JAX step's is below (1 = as fast).
+JAX and C calls alternate, one of each per round, so both see the same drift of a shared
+host; `ratio_vs_c_cpu_median_round` is the median over rounds of JAX / C CPU seconds.
 Rates are env-ticks per wall second of the best call; `ticks_per_cpu_s` divides by
 the CPU time of that call instead (all threads), steadier on a shared machine.
 Terminal envs stay in the batch (frozen, still computed, as in every batched rollout);
@@ -36,7 +38,7 @@ import numpy as np  # noqa: E402
 from benchmarks import c_step  # noqa: E402
 from benchmarks.numpy_step import NumpyPaperStep, from_jax_state
 from sensorseg_jax.cli import ArgumentParser, add_debug_flag, nonneg_int, out_dir, positive_int, run_cli
-from benchmarks.timing import time_calls as _time
+from benchmarks.timing import time_interleaved
 from experiments.common import finish
 from sensorseg_jax.scenes import RUNNING, make_scene
 
@@ -55,7 +57,8 @@ LIMITS = ("CPU: XLA compiles the step into ~58 elementwise loop fusions. The cos
           "per-CPU-second ones are steadier.")
 
 
-def bench_jax(scene, params, starts, prims, repeats):
+def jax_runner(scene, params, starts, prims):
+    """The timed JAX call (compiled ahead of time, warmed up) and what to record beside its rate."""
     def run(states, prims):
         final, _ = jax.lax.scan(lambda s, a: (scene.step_batch(s, a, params), None), states, prims)
         return final
@@ -64,15 +67,11 @@ def bench_jax(scene, params, starts, prims, repeats):
     compiled = jax.jit(run).lower(starts, prims).compile()
     compile_s = time.perf_counter() - t0
     final = jax.block_until_ready(compiled(starts, prims))  # warm-up call
-    best, median, cpu = _time(lambda: jax.block_until_ready(compiled(starts, prims)), repeats)
-    ticks, num_envs = prims.shape
-    return dict(ticks_per_s=ticks * num_envs / best, ticks_per_s_median=ticks * num_envs / median,
-                ticks_per_cpu_s=ticks * num_envs / cpu, seconds_per_call=best, compile_s=compile_s,
-                ticks_per_call=ticks,
-                running_fraction_end=float(jnp.mean(final.event == RUNNING)))
+    return (lambda: jax.block_until_ready(compiled(starts, prims)),
+            dict(compile_s=compile_s, running_fraction_end=float(jnp.mean(final.event == RUNNING))))
 
 
-def bench_numpy(params, starts, prims, repeats):
+def numpy_runner(params, starts, prims):
     stepper = NumpyPaperStep(params, dtype=np.float32)
     state0 = from_jax_state(starts, np.float32)
 
@@ -82,13 +81,10 @@ def bench_numpy(params, starts, prims, repeats):
             s = stepper.step(s, a)
         return s
 
-    best, median, cpu = _time(run, repeats)
-    ticks, num_envs = prims.shape
-    return dict(ticks_per_s=ticks * num_envs / best, ticks_per_s_median=ticks * num_envs / median,
-                ticks_per_cpu_s=ticks * num_envs / cpu, seconds_per_call=best, ticks_per_call=ticks)
+    return run, {}
 
 
-def bench_c(params, starts, prims, repeats):
+def c_runner(params, starts, prims):
     """The plain C loop (benchmarks/c_step) on the same starts and primitives; None without a compiler."""
     if c_step.load() is None:
         return None
@@ -100,11 +96,35 @@ def bench_c(params, starts, prims, repeats):
         stepper.run({k: v.copy() for k, v in state0.items()}, prims)
 
     run()  # warm-up
-    best, median, cpu = _time(run, repeats)
-    ticks, num_envs = prims.shape
+    return run, dict(cflags=c_step.cflags())
+
+
+def rates(timing, prims_shape, extra):
+    best, median, cpu, _ = timing
+    ticks, num_envs = prims_shape
     return dict(ticks_per_s=ticks * num_envs / best, ticks_per_s_median=ticks * num_envs / median,
-                ticks_per_cpu_s=ticks * num_envs / cpu, seconds_per_call=best, ticks_per_call=ticks,
-                cflags=c_step.cflags())
+                ticks_per_cpu_s=ticks * num_envs / cpu, seconds_per_call=best, ticks_per_call=ticks, **extra)
+
+
+def bench_batch(scene, params, starts, prims, np_ticks, repeats):
+    """JAX and C timed in alternation (steadier ratios on a shared host), then NumPy."""
+    run_jax, jax_extra = jax_runner(scene, params, starts, prims)
+    c = c_runner(params, starts, np.asarray(prims))
+    timed = time_interleaved({"jax": run_jax, **({"c": c[0]} if c else {})}, repeats)
+    run_np, _ = numpy_runner(params, starts, np.asarray(prims[:np_ticks]))
+    np_timing = time_interleaved({"numpy": run_np}, max(1, repeats // 2))["numpy"]
+    j, n = rates(timed["jax"], prims.shape, jax_extra), rates(np_timing, (np_ticks, prims.shape[1]), {})
+    entry = dict(num_envs=int(prims.shape[1]), jax=j, numpy=n, c=None,
+                 ratio_vs_numpy=j["ticks_per_s"] / n["ticks_per_s"],
+                 ratio_vs_numpy_cpu=j["ticks_per_cpu_s"] / n["ticks_per_cpu_s"])
+    if c is not None:   # ratio_vs_c: how many times slower than the plain C loop (lower is better)
+        entry["c"] = rates(timed["c"], prims.shape, c[1])
+        per_round = np.array(timed["jax"][3]) / np.array(timed["c"][3])
+        entry.update(ratio_vs_c=entry["c"]["ticks_per_s"] / j["ticks_per_s"],
+                     ratio_vs_c_cpu=entry["c"]["ticks_per_cpu_s"] / j["ticks_per_cpu_s"],
+                     ratio_vs_c_cpu_rounds=per_round.tolist(),
+                     ratio_vs_c_cpu_median_round=float(np.median(per_round)))
+    return entry
 
 
 def main(argv=None):
@@ -139,15 +159,8 @@ def main(argv=None):
         starts = jax.block_until_ready(jax.jit(lambda k: scene.reset_batch(k, params, num_envs))(k_reset))
         reset_s = time.perf_counter() - t0
         prims = jax.random.randint(k_prim, (ticks, num_envs), 0, scene.num_primitives, jnp.int32)
-        j = bench_jax(scene, params, starts, prims, repeats)
-        n = bench_numpy(params, starts, np.asarray(prims[:np_ticks]), max(1, repeats // 2))
-        c = bench_c(params, starts, np.asarray(prims), repeats)
-        entry = dict(num_envs=num_envs, jax=j, numpy=n, c=c, reset_with_compile_s=reset_s,
-                     ratio_vs_numpy=j["ticks_per_s"] / n["ticks_per_s"],
-                     ratio_vs_numpy_cpu=j["ticks_per_cpu_s"] / n["ticks_per_cpu_s"])
-        if c is not None:   # ratio_vs_c: how many times slower than the plain C loop (lower is better)
-            entry.update(ratio_vs_c=c["ticks_per_s"] / j["ticks_per_s"],
-                         ratio_vs_c_cpu=c["ticks_per_cpu_s"] / j["ticks_per_cpu_s"])
+        entry = dict(bench_batch(scene, params, starts, prims, np_ticks, repeats), reset_with_compile_s=reset_s)
+        j, n, c = entry["jax"], entry["numpy"], entry["c"]
         per_b[str(num_envs)] = entry
         c_text = (f"  C {c['ticks_per_s'] / 1e6:6.1f} M ticks/s: JAX {entry['ratio_vs_c']:.1f}x slower "
                   f"({entry['ratio_vs_c_cpu']:.1f}x per CPU s)" if c else f"  C skipped ({c_step.why_not()})")
@@ -166,6 +179,7 @@ def main(argv=None):
         numpy_ticks_per_s={b: e["numpy"]["ticks_per_s"] for b, e in per_b.items()},
         ratio_vs_c={b: e.get("ratio_vs_c") for b, e in per_b.items()},
         ratio_vs_c_cpu={b: e.get("ratio_vs_c_cpu") for b, e in per_b.items()},
+        ratio_vs_c_cpu_median_round={b: e.get("ratio_vs_c_cpu_median_round") for b, e in per_b.items()},
         c_ticks_per_s={b: e["c"]["ticks_per_s"] if e["c"] else None for b, e in per_b.items()},
         c_reference=(dict(source="benchmarks/c_step/step.c", cflags=c_step.cflags()) if c_step.load()
                      else dict(skipped=c_step.why_not())),

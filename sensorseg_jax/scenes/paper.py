@@ -267,8 +267,10 @@ class PaperScene(Scene):
         frac = jnp.clip((half - y0) / jnp.where(y1 != y0, y1 - y0, 1.0), 0.0, 1.0)
         x_cross = x0 + frac * (x1 - x0)
         goal = crossed_top & (jnp.abs(x_cross) < 0.5 * params.goal_width)
-        ball_out = jnp.any(jnp.abs(after.ball_xy) > half)
-        robot_out = jnp.any(jnp.abs(after.robot_xy) > half)
+        # Per component, not jnp.any over [2]: a reduction over the minor axis of a [B, 2] array
+        # is a slow loop on XLA CPU (3 % of the step).
+        ball_out = (jnp.abs(after.ball_xy[0]) > half) | (jnp.abs(after.ball_xy[1]) > half)
+        robot_out = (jnp.abs(after.robot_xy[0]) > half) | (jnp.abs(after.robot_xy[1]) > half)
         return jnp.where(goal, GOAL, jnp.where(ball_out, BALL_OUT,
                                                jnp.where(robot_out, ROBOT_OUT, RUNNING)))
 

@@ -125,5 +125,9 @@ def update_memory(prev_side, view: CameraView) -> Obs:
     # two slices by far (XLA on CPU then recomputes the camera inside the [B, 2] stack).
     seen_side = jnp.where(view.x[1:4:2] < 0, -1, 1).astype(jnp.int32)
     fallback = view.bearing_side if prev_side is None else prev_side
-    side = jnp.where(view.visible, seen_side, fallback)
+    # A 0 / 1 blend, not a select on `visible`: XLA on CPU emits the select on the bool [B, 2]
+    # (transposed from its [2, B] compute layout) as a slow loop; the blend made the whole
+    # step 1.13x faster per CPU s, with the same integers.
+    seen = view.visible.astype(jnp.int32)
+    side = seen * seen_side + (1 - seen) * fallback
     return Obs(x=view.x, visible=view.visible, side=side)
