@@ -43,18 +43,18 @@ from experiments.common import finish
 from sensorseg_jax.scenes import RUNNING, make_scene
 
 BATCHES = (1024, 4096, 16384)
-LIMITS = ("CPU: XLA compiles the step into ~58 elementwise loop fusions. The costliest are the "
-          "transposes between the [k, B] layout it computes in and the [B, k] state it stores (x, visible, "
-          "side, the [B, 2] world fields), and the five-feature concatenation. Layout-only rewrites give a "
-          "few % each (the side memory as one strided slice, the wheel commands as two [B] lookups); "
-          "storing the state batch-minor saves ~6 %; scalar-component rewrites of the camera run 2-15x "
-          "slower, because XLA then fuses the camera into a [B, k] output and recomputes it there. A gather "
-          "or a loop-carried value is a fusion barrier: the same recomputation made the Q-learning tick "
-          "3x slower until restarts moved to the next tick (sensorseg_jax/learning/qlearning.py). The C "
-          "reference is one auto-vectorised loop (one thread): the same arithmetic without the "
+LIMITS = ("CPU: XLA compiles the step into ~54 elementwise loop fusions and duplicates a shared producer into "
+          "every fusion that consumes it. The world stores its heading's cos / sin so that they are computed "
+          "once per tick (1.16x); the lost-side memory is a 0/1 integer blend, not a select on the transposed "
+          "bool `visible` (1.13x); the out-of-field tests are per component (1.03x). Left: the camera (about a "
+          "third of the step) and the transposes between the [k, B] layout XLA computes in and the [B, k] state "
+          "it stores; storing the state batch-minor is 11 % slower now; restacking the camera's features changes "
+          "x by FMA rounding. A gather or a loop-carried value is a fusion barrier: the same recomputation made "
+          "the Q-learning tick 3x slower until restarts moved to the next tick (sensorseg_jax/learning/qlearning.py). "
+          "The C reference is one auto-vectorised loop (one thread): the same arithmetic without the "
           "recomputation. NumPy pays one pass over memory per array op. Terminal envs are computed and "
-          "frozen, like in every batched rollout. Wall-clock ratios swing with the machine's load; "
-          "per-CPU-second ones are steadier.")
+          "frozen, like in every batched rollout. JAX and C are timed in alternating rounds; wall-clock "
+          "ratios still swing with the machine's load, per-CPU-second ones less.")
 
 
 def jax_runner(scene, params, starts, prims):

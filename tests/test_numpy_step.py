@@ -88,5 +88,8 @@ def test_throughput_smoke_writes_results(tmp_path):
         assert entry["jax"]["compile_s"] > 0
         if entry["c"] is not None:
             assert entry["c"]["ticks_per_s"] > 0 and entry["ratio_vs_c"] > 0 and entry["ratio_vs_c_cpu"] > 0
+            # JAX and C alternate, one call each per round (smoke: 2 rounds).
+            rounds = entry["ratio_vs_c_cpu_rounds"]
+            assert len(rounds) == 2 and entry["ratio_vs_c_cpu_median_round"] == np.median(rounds)
     assert set(saved["ratio_vs_c"]) == {"128"} and "c_reference" in saved
     assert "versions" in saved and "device" in saved and payload["smoke"] is True
