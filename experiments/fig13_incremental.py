@@ -365,6 +365,31 @@ def timeout_diagnosis(scene, params, policy, num_trials: int, seed: int, top: in
     }
 
 
+def q_table_summary(learner: m2.Learner, cfg: m2.Method2Config, scene) -> dict:
+    """What the final Q-table can tell apart. Per state: its data (and how many have ball and goal
+    in view), its Q over the repeated primitives and the goal approach, and the best and the spread
+    (best - worst) of those it can choose (the approach only where ball and goal are in view).
+    `initial_q` is where every value starts; an action never on a path to a goal stays near it
+    (module docstring of methods/method2.py)."""
+    R, M = cfg.region_capacity, scene.num_primitives
+    names = list(scene.primitive_names) + ["approach (Eq. 3)"]
+    Q = np.asarray(learner.Q)[:, R:R + M + 1]
+    d = learner.data
+    valid, region, observed = (np.asarray(a) for a in (d.valid, d.region, d.observed))
+    states = []
+    for r in range(int(learner.num_regions)):
+        mine = valid & (region == r)
+        seen = int((mine & observed).sum())
+        q = Q[r] if seen else Q[r, :M]   # the approach needs ball and goal in view
+        states.append({"state": r, "data": int(mine.sum()), "observed_data": seen,
+                       "q": [round(float(v), 4) for v in Q[r]], "best": names[int(np.argmax(q))],
+                       "best_q": float(q.max()), "spread": float(q.max() - q.min())})
+    spreads = [st["spread"] for st in states]
+    return {"actions": names, "initial_q": float(m2.initial_q(cfg)), "states": states,
+            "median_spread": float(np.median(spreads)) if spreads else None,
+            "states_with_best_q_above_minus_0.5": int(sum(st["best_q"] > -0.5 for st in states))}
+
+
 def main(argv=None) -> dict:
     parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110)
     args = smoke_overrides(parser.parse_args(argv))
@@ -397,7 +422,7 @@ def main(argv=None) -> dict:
         "success_rate": ev["success_rate"], "success_ci95": ev["success_ci95"], "eval": ev,
         "success_rate_with_exploration": ev_x and ev_x["success_rate"], "eval_with_exploration": ev_x,
         "goal_views_seen": float(learner.goal_count), "fig14": slice_info, "capacity": capacity,
-        "timeout_diagnosis": diag, "fov_deg": args.fov,
+        "timeout_diagnosis": diag, "q_table": q_table_summary(learner, cfg, scene), "fov_deg": args.fov,
         "scene": args.scene, "seed": args.seed, "smoke": args.smoke, "config": cfg, "params": params,
         "train_wall_seconds": train_wall, "diagnosis_wall_seconds": diag_wall,
         "figures": ["fig13.png", "fig14.png"],

@@ -300,6 +300,15 @@ def test_experiment_smoke(tmp_path, name, extra):
     assert res["total_wall_seconds"] > 0
     for png in res["figures"]:
         assert (out / png).stat().st_size > 1000
+    if name == "fig13_incremental":   # the final Q-table, per state: what it can tell apart
+        qt = res["q_table"]
+        assert len(qt["states"]) == res["final_num_states"]
+        for st in qt["states"]:
+            choosable = st["q"] if st["observed_data"] else st["q"][:-1]   # approach: ball and goal in view
+            assert len(st["q"]) == len(qt["actions"]) and st["best_q"] == pytest.approx(max(choosable), abs=1e-4)
+            assert st["spread"] == pytest.approx(max(choosable) - min(choosable), abs=1e-3)
+            assert 0 <= st["observed_data"] <= st["data"]
+        assert sum(st["data"] for st in qt["states"]) == res["num_data"]
 
 
 # --- the readings: reward and camera -------------------------------------------------------------
