@@ -299,7 +299,7 @@ def test_ray_backend_matches_local(tmp_path):
 # --- local worker processes (one core, one XLA thread each) -------------------------------------
 
 def test_local_workers_match_in_process(tmp_path, monkeypatch):
-    from sensorseg_jax.sweeps.runner import local_workers
+    from sensorseg_jax._xla import worker_count
 
     grid = toy_grid([1.0, -2.0, 0.5], seeds=(0, 1, 2))
     run_sweep(Toy(), grid.points, tmp_path / "one", progress=False, batch_size=2)
@@ -309,4 +309,4 @@ def test_local_workers_match_in_process(tmp_path, monkeypatch):
     assert counts["ok"] == 6 and counts["failed"] == 3 and counts["lost"] == 0
     assert by_key(tmp_path / "two") == by_key(tmp_path / "one")
     assert {r["meta"]["pid"] for r in ResultStore(tmp_path / "two").records()} == {os.getpid()}
-    assert local_workers(1, 5) == 1 and local_workers(4, 2) == 2 and local_workers(0, 100) >= 1
+    assert worker_count(1, 5) == 1 and worker_count(4, 2) == 2 and worker_count(0, 100) >= 1

@@ -39,7 +39,7 @@ class SoccerWorld:
     ball_vel: jnp.ndarray   # f32[2]
     # heading_cos_sin(theta), derived, never set by hand (`make_world`, `replace` keep it). XLA on
     # CPU recomputes the reduction and series in every fusion that uses them (about 15 a tick);
-    # stored with the state they are computed once per tick: 13-15 % more env-ticks per CPU s.
+    # stored with the state they are computed once per tick: 1.16x env-ticks per CPU s.
     cos_theta: jnp.ndarray  # f32
     sin_theta: jnp.ndarray  # f32
 

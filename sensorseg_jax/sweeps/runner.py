@@ -36,6 +36,7 @@ import traceback as tb
 from datetime import datetime, timezone
 from typing import Any, Hashable, Iterable, Sequence
 
+from sensorseg_jax._xla import worker_count
 from sensorseg_jax.results import to_jsonable, write_json_atomic
 from sensorseg_jax.sweeps.grid import Point, apply_overrides
 from sensorseg_jax.sweeps.store import FAILED, OK, ResultStore, record_key
@@ -218,7 +219,8 @@ def run_sweep(experiment: Experiment, points: Sequence[Point], out, *, backend: 
         bar.write(f"batch {batch.index} lost ({type(exc).__name__}: {exc}); rerun the sweep to retry it")
 
     try:
-        n_workers = local_workers(workers, len(todo)) if backend == "local" else 0
+        # The local backend: `workers` processes, or with 0 one per available core.
+        n_workers = worker_count(workers, len(todo)) if backend == "local" else 0
         if backend == "local" and n_workers <= 1:
             for batch, pending in todo:
                 record(batch, pending, execute_batch(experiment, [t.config for t in batch.tasks],
@@ -231,13 +233,6 @@ def run_sweep(experiment: Experiment, points: Sequence[Point], out, *, backend: 
         bar.close()
     counts["keys"] = [t.key for b in batches for t in b.tasks] + [t.key for t in unresolved]
     return counts
-
-
-def local_workers(workers: int, num_batches: int) -> int:
-    """How many processes the local backend runs: `workers`, or with 0 one per available core."""
-    from sensorseg_jax._xla import worker_count
-
-    return worker_count(workers, num_batches)
 
 
 def _run_on_workers(experiment, todo, record, lost, n_workers: int):
