@@ -97,6 +97,8 @@ COUNT_CASES = {
     "experiments.real_robot_standin": [(["--scene", "paper"], "argument --scene: invalid choice: 'paper'"),
                                        (["--vectors", "-3"], "argument --vectors: -3 must be an int >= 1")],
     "experiments.readings": [(["--trials", "0"], "argument --trials: 0 must be an int >= 1")],
+    "experiments.method2_reference": [(["--long-budget", "0"], "argument --long-budget: 0 must be an int >= 1"),
+                                      (["--seeds", "0,0"], "argument --seeds:")],
     "benchmarks.throughput": [(["--repeats", "0"], "argument --repeats: 0 must be an int >= 1")],
     "benchmarks.xla_flags_ab": [(["--batch", "0"], "argument --batch: 0 must be an int >= 1")],
     "benchmarks.mjx_throughput": [(["--ticks", "0"], "argument --ticks: 0 must be an int >= 1")],

@@ -13,6 +13,7 @@ import pytest
 
 from sensorseg_jax.methods import local_models as lm
 from sensorseg_jax.methods import method2 as m2
+from sensorseg_jax.params import ParamError
 from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.sensing.obs import Obs
 
@@ -241,6 +242,21 @@ def test_same_seed_same_run():
     assert not np.array_equal(L1.data.s, L3.data.s)
 
 
+
+def test_settle_ticks_keeps_only_data_whose_primitive_also_made_the_motion():
+    """settle_ticks = s records a datum only after its primitive has run s ticks before it: more
+    than a trial's ticks records nothing; each increase keeps a subset of the observations."""
+    cfg, scene, params = _tiny()
+    trainer = m2.make_trainer(cfg, scene, params)
+    run = jax.jit(trainer.run)  # settle_ticks is an array field: one compilation serves all three
+    sizes = []
+    for s in (0, 2, 1000):
+        L, _ = run(trainer.init(), jax.random.PRNGKey(7), jnp.arange(1), cfg.replace(settle_ticks=s))
+        sizes.append(float(jnp.sum(jnp.where(L.data.valid, L.data.count, 0.0))))
+    assert sizes[0] > sizes[1] > 0 and sizes[2] == 0
+    with pytest.raises(ParamError, match="settle_ticks=-1"):
+        cfg.replace(settle_ticks=-1).validate()
+
 @pytest.mark.slow
 def test_chunks_match_one_scan_and_the_greedy_policy_runs_in_the_harness():
     cfg, scene, params = _tiny()
@@ -391,3 +407,20 @@ def test_q_init_reading_and_eq4_for_a_state_without_representatives():
     assert -0.1 + cfg.gamma * q0 == pytest.approx(q0)
     with pytest.raises(Exception):
         m2.Method2Config(q_init="optimistic").validate()
+
+
+@pytest.mark.slow
+def test_reference_smoke_scores_the_frozen_partition_and_the_grid_with_method2s_budget(tmp_path):
+    out = tmp_path / "ref"
+    subprocess.run([sys.executable, "-m", "experiments.method2_reference", "--smoke", "--out", str(out)],
+                   cwd=ROOT, check=True, timeout=300, capture_output=True)
+    res = json.loads((out / "results.json").read_text())
+    (row,) = res["rows"]
+    chunk = 16 * 250   # the tabular learners' ticks per chunk: the budget is method 2's, in whole chunks
+    for name in ("method2_partition", "hand_grid"):
+        assert row[name]["budget_ticks"] == max(chunk, row["method2_search_ticks"] // chunk * chunk)
+        assert len(row[name]["val_curve"]) >= 1
+    assert row["method2_partition"]["num_states"] == row["method2"]["num_states"]
+    for name in ("method2", "method2_partition", "method2_partition_long", "hand_grid"):
+        assert 0.0 <= row[name]["success_rate"] <= 1.0
+    assert res["fov_deg"] == 65.0 and (out / "reference.md").exists()

@@ -82,6 +82,16 @@ learning, mean over trials 491-600; results/method2_readings/results.json):
     25.8 % (4 seeds at gamma 0.9, zero init: 9.8 % / 4.9 %); "targets" (Eq. (3) towards
     another state's centroid): 0 % / 0 %. "goal" is kept: it is the only set that uses Eq. (3).
   - `max_action_ticks` = 60 (30: L20 7.3 %, greedy 0.1 %; 500, i.e. no cap: 15.2 % / 2.2 %).
+  - `settle_ticks` = 0: every tick gives a datum (m, z, z' - z). The image delay (1 tick) and the
+    motor lag (0.1 s, 3 ticks) make z' - z show the motion of earlier ticks, so just after a switch
+    the gradient belongs to the previous primitive; with the default, the models' mean square
+    residual is 40 % of the mean square gradient over the observed data (per model 20-70 %; seed 0,
+    600 trials): the linear models explain little, and policy A splits on that noise. s > 0 records
+    a datum only once its primitive has run s ticks before it (4 seeds, 600 trials, `--set
+    settle_ticks=s`): s = 1: learning 8.4 %, greedy 0.1 %, 3-4 states; s = 4: 5.7 % / 3.4 %, 2-5
+    states (the cleaner gradients fit one linear model, so policy A hardly splits); s = 4 with
+    var_threshold 1e-3: 11.4 % / 6.8 %, 13-21 states; with 5e-4: 12.3 % / 3.8 %, 22-28 states.
+    Against the default's 8.2 % / 12.0 % none is better beyond the seed-to-seed spread; kept at 0.
   - `outcome_label` = "action" (policy B's "desirable or undesirable result": did this action
     score); "value" (did it lead to a state of higher max Q): L20 7.1 %, greedy 12.7 %;
     "trial" (did its trial score) is implemented but was not measured.
@@ -144,6 +154,7 @@ class Method2Config:
     tie_break: str = static("random")  # equal Q: "random" action, or the "first" in index order
     q_init: str = static("otherwise")  # Q before any update: -0.1 / (1 - gamma) ("otherwise"), or 0
     replan: bool = True           # Eq. (3) every tick; False: once per action, then repeated
+    settle_ticks: int = 0         # a datum needs its primitive on this many ticks before as well
     data_capacity: int = static(6144)
     region_capacity: int = static(64)
     num_trials: int = static(1110)
@@ -168,6 +179,8 @@ class Method2Config:
             raise ParamError(f"tie_break={self.tie_break!r} must be one of {TIE_BREAKS}")
         if self.on_full not in ON_FULL:
             raise ParamError(f"on_full={self.on_full!r} must be one of {ON_FULL}")
+        if np.any(np.asarray(self.settle_ticks) < 0):
+            raise ParamError(f"settle_ticks={self.settle_ticks} must be >= 0")
         for name in ("data_capacity", "region_capacity", "num_trials", "max_splits", "kmeans_iters"):
             if int(getattr(self, name)) < 1:
                 raise ParamError(f"{name}={getattr(self, name)} must be >= 1")
@@ -429,7 +442,7 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
         first_id = L.action_id  # the trial's first action (policy B with outcome_label="trial")
 
         def body(c):
-            st, cur_r, cur_a, cur_v, a_ticks, first, prev_prim, last_seen, L, k = c
+            st, cur_r, cur_a, cur_v, a_ticks, first, prev_prim, run_len, last_seen, L, k = c
             k, k_act = jax.random.split(k)
             z = enc(st.obs)
             last_seen = jnp.where(st.obs.observed, z, last_seen)
@@ -456,7 +469,11 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
                              primitive_for(cur_a, r, z, L.models, L.targets, L.goal_view), prev_prim)
             nst = scene.step(st, prim, p)
             z2 = enc(nst.obs)
-            keep = same_visibility(st.obs, nst.obs) & (nst.event == RUNNING)
+            # Ticks in a row this primitive has been applied. z2 - z shows the motion of earlier
+            # ticks (image delay, motor lag), so a datum is recorded only once that motion was
+            # this primitive's too (`settle_ticks`).
+            run_len = jnp.where(first | (prim != prev_prim), 1, run_len + 1)
+            keep = same_visibility(st.obs, nst.obs) & (nst.event == RUNNING) & (run_len > cfg.settle_ticks)
             data, _ = lm.add_datum(data, z, z2 - z, prim, r, st.obs.observed, act_id,
                                    cfg.eps, cfg.beta, keep, d2)
             # The trial ended during this tick: the last action's terminal update.
@@ -476,10 +493,10 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             gv = jnp.where(goal, L.goal_view + (last_seen - L.goal_view) / jnp.maximum(n_g, 1.0),
                            L.goal_view)
             L = L.replace(data=data, Q=Q, action_id=act_id + done, goal_view=gv, goal_count=n_g)
-            return nst, cur_r, cur_a, cur_v, a_ticks + 1, jnp.bool_(False), prim, last_seen, L, k
+            return nst, cur_r, cur_a, cur_v, a_ticks + 1, jnp.bool_(False), prim, run_len, last_seen, L, k
 
         init = (s0, jnp.int32(0), jnp.int32(0), jnp.float32(0.0), jnp.int32(0), jnp.bool_(True), jnp.int32(0),
-                jnp.zeros(d), L, k_loop)
+                jnp.int32(0), jnp.zeros(d), L, k_loop)
         final, *_, L, _ = jax.lax.while_loop(lambda c: c[0].event == RUNNING, body, init)
         return final, L
 
