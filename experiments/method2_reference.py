@@ -170,8 +170,9 @@ def main(argv=None) -> dict:
                         help="held-out starts for the tabular learners' validation curve")
     parser.add_argument("--long-budget", type=positive_int, default=5_120_000,
                         help="ticks for the frozen partition's second, long Q-learning")
-    args = f13.smoke_overrides(parser.parse_args(argv))
+    args = parser.parse_args(argv)
     if args.smoke:
+        args.trials, args.eval_trials = min(args.trials, 30), min(args.eval_trials, 100)
         args.seeds, args.long_budget, args.val_trials = args.seeds[:1], 256 * 250, 50
     started = time.perf_counter()
     args.scene = "paper"  # the hand grid and the law read the paper scene's features and kinematics
