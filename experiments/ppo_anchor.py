@@ -18,9 +18,10 @@ import json
 import time
 from pathlib import Path
 
-from experiments.common import base_parser, finish, positive_int, run_cli
+from experiments.common import base_parser, finish, positive_float, positive_int, run_cli
 from sensorseg_jax.envs.paper_brax import BraxPolicy, brax_training_compat
 from sensorseg_jax.learning import evaluation as ev
+from sensorseg_jax.params import ParamError
 from sensorseg_jax.results import to_jsonable
 
 TABLE1 = Path("results") / "table1" / "results.json"
@@ -56,6 +57,7 @@ class PPOConfig:
     goal_reward: float = 1.0
     out_reward: float = 0.0
     progress_reward: float = 0.0        # shaping (paper scene): reward per metre the ball nears the goal
+    fov_deg: float | None = None        # paper scene's camera angle (None: the scene's 36 deg)
 
     @staticmethod
     def smoke() -> "PPOConfig":
@@ -80,11 +82,20 @@ def make_env(scene_name: str, cfg: PPOConfig):
     import sensorseg_jax  # noqa: F401  (registers sensorseg_paper and sensorseg_soccer with brax)
 
     if scene_name == "paper":
+        extra = {}
+        if cfg.fov_deg is not None:
+            from sensorseg_jax.scenes.paper import PaperScene
+
+            params = PaperScene().default_params()
+            extra["params"] = params.replace(camera=params.camera.replace(fov_deg=float(cfg.fov_deg))).validate()
         env = brax.envs.get_environment("sensorseg_paper", goal_reward=cfg.goal_reward,
-                                        out_reward=cfg.out_reward, progress_reward=cfg.progress_reward)
+                                        out_reward=cfg.out_reward, progress_reward=cfg.progress_reward, **extra)
         return env, env.scene, env.params, env.observe
     if scene_name == "mjx":
         from sensorseg_jax.envs.brax_soccer import obs_vector
+
+        if cfg.fov_deg is not None:
+            raise ParamError("--fov applies to the paper scene (the MJX scene bakes its camera into its MJCF)")
 
         if cfg.progress_reward or cfg.out_reward or cfg.goal_reward != 1.0:
             raise ValueError("sensorseg_soccer has its own rewards (+1 goal, -1 out); leave the reward options default")
@@ -191,6 +202,9 @@ def main(argv=None):
     parser.add_argument("--out-reward", type=float, default=None, help="reward when the ball or robot leaves")
     parser.add_argument("--progress-reward", type=float, default=None,
                         help="shaping: reward per metre the ball comes closer to the goal (paper scene)")
+    parser.add_argument("--fov", type=positive_float, default=None,
+                        help="paper scene: the camera's horizontal visual angle in degrees (default: the "
+                             "scene's 36, method 1's; 65 is the method 2 section's)")
     parser.add_argument("--replot", action="store_true", help="only redraw the figure from DIR/results.json")
     parser.add_argument("--compare", action="append", default=[], metavar="LABEL=RESULTS_JSON",
                         help="add another PPO run's curves to the figure (repeatable)")
@@ -208,6 +222,8 @@ def main(argv=None):
     for field in ("num_evals", "out_reward", "progress_reward"):
         if getattr(args, field) is not None:
             cfg = dataclasses.replace(cfg, **{field: getattr(args, field)})
+    if args.fov is not None:
+        cfg = dataclasses.replace(cfg, fov_deg=args.fov)
     row = train_and_evaluate(args.scene, cfg, args.seed)
     payload = {**row, "ppo_config": cfg, "seed": args.seed, "smoke": args.smoke,
                "table1_rows": None if table1 is None else [

@@ -93,6 +93,7 @@ COUNT_CASES = {
     "experiments.method2_readings": [(["--trials", "0"], "argument --trials: 0 must be an int >= 1"),
                                      (["--only", "nosuch"], "argument --only: invalid choice: 'nosuch'")],
     "experiments.ppo_anchor": [(["--scene", "nosuch"], "invalid choice: 'nosuch'"),
+                               (["--fov", "0"], "argument --fov: 0.0 must be > 0"),
                                (["--timesteps", "0"], "argument --timesteps: 0 must be an int >= 1")],
     "experiments.real_robot_standin": [(["--scene", "paper"], "argument --scene: invalid choice: 'paper'"),
                                        (["--vectors", "-3"], "argument --vectors: -3 must be an int >= 1")],

@@ -109,3 +109,15 @@ def test_smoke_run_writes_the_results(tmp_path):
     assert len(curve) == cfg.num_evals and curve[0]["ticks"] == 0
     assert [c["ticks"] for c in curve] == sorted(c["ticks"] for c in curve) and curve[-1]["ticks"] == d["search_ticks"]
     assert (tmp_path / "ppo_vs_table1.png").stat().st_size > 1000
+
+
+def test_fov_sets_the_paper_scenes_camera_and_only_there():
+    from experiments import ppo_anchor
+    from sensorseg_jax.params import ParamError
+
+    env, _, params, _ = ppo_anchor.make_env("paper", ppo_anchor.PPOConfig(fov_deg=65.0))
+    assert params.camera.fov_deg == 65.0 and env.params.camera.fov_deg == 65.0
+    _, _, default, _ = ppo_anchor.make_env("paper", ppo_anchor.PPOConfig())
+    assert default.camera.fov_deg == 36.0
+    with pytest.raises(ParamError, match="--fov applies to the paper scene"):
+        ppo_anchor.make_env("mjx", ppo_anchor.PPOConfig(fov_deg=65.0))
