@@ -86,7 +86,7 @@ learning, mean over trials 491-600; results/method2_readings/results.json):
     motor lag (0.1 s, 3 ticks) make z' - z show the motion of earlier ticks, so just after a switch
     the gradient belongs to the previous primitive; with the default, the models' mean square
     residual is 40 % of the mean square gradient over the observed data (per model 20-70 %; seed 0,
-    600 trials): the linear models explain little, and policy A splits on that noise. s > 0 records
+    600 trials): the linear models explain little, and policy A's variance test mostly measures that. s > 0 records
     a datum only once its primitive has run s ticks before it (4 seeds, 600 trials, `--set
     settle_ticks=s`): s = 1: learning 8.4 %, greedy 0.1 %, 3-4 states; s = 4: 5.7 % / 3.4 %, 2-5
     states (the cleaner gradients fit one linear model, so policy A hardly splits); s = 4 with
