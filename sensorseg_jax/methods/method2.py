@@ -94,7 +94,8 @@ learning, mean over trials 491-600; results/method2_readings/results.json):
     Against the default's 8.2 % / 12.0 % none is better beyond the seed-to-seed spread; kept at 0.
   - `outcome_label` = "action" (policy B's "desirable or undesirable result": did this action
     score); "value" (did it lead to a state of higher max Q): L20 7.1 %, greedy 12.7 %;
-    "trial" (did its trial score) is implemented but was not measured.
+    "trial" (did its trial score; 4 seeds, 600 trials): learning 5.9 %, greedy 4.9 %, against
+    8.2 % / 12.0 % for "action".
   - the camera (the experiments' --fov, scene param): 65 deg, the method 2 section's "narrow
     angle of view"; 36 deg (method 1's): L20 14.5 %, greedy 7.3 %, 43 states.
 Single-run probes (seed 0, gamma 0.99, zero init unless said): differences of a few points,
