@@ -43,20 +43,14 @@ NAME = "method2_reference"
 class PartitionQPolicy(Policy):
     """Greedy on Q over a frozen method 2 partition, each primitive held until the state changes."""
 
-    data: lm.DataSet
+    states: m2.Method2Policy  # only its state map (`state_of`) is used
     q: jnp.ndarray
-    scale: jnp.ndarray
-    objects: jnp.ndarray
-    lost_value: jnp.ndarray
-
-    def state(self, obs):
-        return lm.classify(self.data, m2.encode(obs, self.scale, self.objects, self.lost_value))
 
     def init(self, obs):
         return fresh_hold()
 
     def act(self, carry, obs, key):
-        return hold_until_state_changes(carry, self.state(obs), lambda s: jnp.argmax(self.q[s]))
+        return hold_until_state_changes(carry, self.states.state_of(obs)[0], lambda s: jnp.argmax(self.q[s]))
 
 
 def compact(data: lm.DataSet) -> lm.DataSet:
@@ -85,21 +79,18 @@ def tabular(scene, params, classify, num_states, make_policy, budget, seed, val,
             "wall_seconds": time.perf_counter() - t0}
 
 
-def one_seed(args, scene, params, seed: int) -> dict:
+def one_seed(args, scene, params, seed: int, starts, val) -> dict:
     cfg = f13.build_config(args)
     trainer = m2.make_trainer(cfg, scene, params)
     learner, metrics, _ = f13.train_with_progress(trainer, jax.random.PRNGKey(seed), cfg.num_trials,
                                                   args.chunk, f"method 2, seed {seed}")
     budget = int(np.sum(metrics.ticks))
-    starts = ev.make_starts(scene, params, args.eval_trials, args.seed)
-    val = ev.make_starts(scene, params, args.val_trials, args.seed + 1_000_003)
-    own = ev.evaluate(scene, params, starts, m2.Method2Policy.from_learner(learner, scene, cfg))
-    data = compact(learner.data)
+    data = compact(learner.data)  # the same states: classification only looks at valid slots
     nr = int(learner.num_regions)
-    part = lambda q: PartitionQPolicy(data=data, q=q, scale=jnp.asarray(scene.feature_scale),  # noqa: E731
-                                      objects=jnp.asarray(m2.feature_objects(scene)),
-                                      lost_value=jnp.asarray(cfg.lost_value, jnp.float32))
-    classify = lambda o: part(None).state(o)  # noqa: E731
+    frozen = m2.Method2Policy.from_learner(learner.replace(data=data), scene, cfg)
+    own = ev.evaluate(scene, params, starts, frozen)
+    part = lambda q: PartitionQPolicy(states=frozen, q=q)  # noqa: E731
+    classify = lambda o: frozen.state_of(o)[0]  # noqa: E731
     th = G.GridThresholds.thirds()
     common = dict(seed=seed, val=val, starts=starts)
     row = {"seed": seed, "method2_trials": cfg.num_trials, "method2_search_ticks": budget,
@@ -177,8 +168,10 @@ def main(argv=None) -> dict:
     started = time.perf_counter()
     args.scene = "paper"  # the hand grid and the law read the paper scene's features and kinematics
     scene, params = f13.scene_with_fov(args.scene, args.fov)
-    rows = [one_seed(args, scene, params, s) for s in args.seeds]
-    law = laws(scene, params, ev.make_starts(scene, params, args.eval_trials, args.seed))
+    starts = ev.make_starts(scene, params, args.eval_trials, args.seed)
+    val = ev.make_starts(scene, params, args.val_trials, args.seed + 1_000_003)  # as experiments.table1
+    rows = [one_seed(args, scene, params, s, starts, val) for s in args.seeds]
+    law = laws(scene, params, starts)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "reference.md").write_text(markdown(rows, args.fov, law))
     payload = {"rows": rows, "laws": law, "fov_deg": args.fov, "scene": args.scene, "seed": args.seed, "smoke": args.smoke,

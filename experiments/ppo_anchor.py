@@ -84,10 +84,9 @@ def make_env(scene_name: str, cfg: PPOConfig):
     if scene_name == "paper":
         extra = {}
         if cfg.fov_deg is not None:
-            from sensorseg_jax.scenes.paper import PaperScene
+            from experiments.fig13_incremental import scene_with_fov
 
-            params = PaperScene().default_params()
-            extra["params"] = params.replace(camera=params.camera.replace(fov_deg=float(cfg.fov_deg))).validate()
+            extra["scene"], extra["params"] = scene_with_fov("paper", cfg.fov_deg)
         env = brax.envs.get_environment("sensorseg_paper", goal_reward=cfg.goal_reward,
                                         out_reward=cfg.out_reward, progress_reward=cfg.progress_reward, **extra)
         return env, env.scene, env.params, env.observe
