@@ -347,9 +347,9 @@ def test_reward_readings_switch_as_documented():
     assert target(GOAL, reward_on="failure")[0] == 1.0
     # "failure_timeout": a time-out is a failure too.
     assert target(TIMEOUT, reward_on="failure_timeout", failure_value="once") == (pytest.approx(-0.1), 0.0)
-    with pytest.raises(Exception):
+    with pytest.raises(ParamError, match=r"reward_on='sometimes' must be one of"):
         m2.Method2Config(reward_on="sometimes").validate()
-    with pytest.raises(Exception):
+    with pytest.raises(ParamError, match=r"failure_value='twice' must be one of"):
         m2.Method2Config(failure_value="twice").validate()
 
 
@@ -384,7 +384,7 @@ def test_tie_break_reading_random_or_first():
     rand = {int(m2.epsilon_greedy(q, mask, k, 0.0, "random")) for k in keys}
     assert first == {1}            # the lowest index among the equal best
     assert rand == {1, 2}          # either of the equal best, never a worse or masked one
-    with pytest.raises(Exception):
+    with pytest.raises(ParamError, match=r"tie_break='last' must be one of"):
         m2.Method2Config(tie_break="last").validate()
 
 
@@ -405,7 +405,7 @@ def test_q_init_reading_and_eq4_for_a_state_without_representatives():
     # the initial value is the fixed point of "-0.1 for ever" (an untried action is not optimistic).
     q0 = float(m2.initial_q(cfg))
     assert -0.1 + cfg.gamma * q0 == pytest.approx(q0)
-    with pytest.raises(Exception):
+    with pytest.raises(ParamError, match=r"q_init='optimistic' must be one of"):
         m2.Method2Config(q_init="optimistic").validate()
 
 

@@ -279,6 +279,7 @@ def test_terminal_states_are_absorbing(case):
         _, s = _event_after([0.0, -1.47], np.pi / 2, [0.5, 0.5], (0.0, 0.0), PRIM["backward"], (-1.1, -1.1))
     else:
         _, s = _event_after([0.0, 0.0], 0.0, [0.0, 0.3], (0.3, 0.0), PRIM["forward"], ticks=3, params=p)
+    assert int(s.event) == {"goal": GOAL, "robot_out": ROBOT_OUT, "timeout": TIMEOUT}[case]
     assert bool(s.done)
     for prim in range(SCENE.num_primitives):
         after = STEP(s, prim, p)
