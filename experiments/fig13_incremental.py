@@ -370,7 +370,7 @@ def q_table_summary(learner: m2.Learner, cfg: m2.Method2Config, scene) -> dict:
     in view), its Q over the repeated primitives and the goal approach, and the best and the spread
     (best - worst) of those it can choose (the approach only where ball and goal are in view).
     `initial_q` is where every value starts; an action never on a path to a goal stays near it
-    (module docstring of methods/method2.py)."""
+    (docs/results.md, "Method 2's readings, measured": q_init)."""
     R, M = cfg.region_capacity, scene.num_primitives
     names = list(scene.primitive_names) + ["approach (Eq. 3)"]
     Q = np.asarray(learner.Q)[:, R:R + M + 1]

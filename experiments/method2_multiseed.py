@@ -4,8 +4,8 @@
 
 One line per call: success over the last 110 learning trials (10 % random actions) per seed and
 mean, greedy success over --ev starts per seed, states, how the last 110 learning trials ended.
-Seeds are PRNGKey(100 + b). Used for the multi-seed table of the method 2 module docstring
-(results/method2_readings/multiseed.txt).
+Seeds are PRNGKey(100 + b). Used for the multi-seed numbers of docs/results.md ("Method 2's readings, measured";
+results/method2_readings/multiseed.txt).
 """
 import sys, time, json
 import jax, jax.numpy as jnp, numpy as np

@@ -1,111 +1,26 @@
 """Method 2: incremental segmentation with local linear models, and Q reuse.
 
-The learner of the paper's "THE SECOND METHOD", one jittable function
-(PureJaxRL style): `train = make_train(config, scene, params)`, then
-`train(key)` runs `config.num_trials` trials; `jax.vmap(train)(keys)` runs many
-independent learners at once (one learner is B = 1), and vmapping over a stacked
-config sweeps its array fields.
-
-Per tick of a trial:
-  1. sensor vector -> normalised z = x / scene.feature_scale (the weighted norm's weights
-     are the inverse feature ranges); the features of an object out of view are set to
-     +lost_value (lost to the right) or -lost_value (lost to the left): large constants
-     of opposite sign, so their local models have zero gradient (paper, Fig. 12).
-  2. state = region of the nearest representative (datum).
-  3. an action lasts until the state changes (or `max_action_ticks`, our guard against
-     an action that never leaves its state). When it ends, Q-learning, Eq. (1), with
-     reward `reward_step` (-0.1), and a new action, greedy 90 % / random 10 %.
-  4. actions (`action_set`). Q is [R, R + M + 1]: R "go to state k" actions, M repeated
-     primitives, one "approach the goal view" action. Eq. (3) picks the primitive of the
-     model-driven actions every tick (`replan`), argmin_m |(s_d - z) - (A_m z + b_m)|^2 with
-     the current region's models, until the state changes. The choice of s_d:
-     - "goal" (default): s_d is the goal view, the running mean of the last observed sensor
-       vector before each goal scored so far (ball large and centred, goal large). Where
-       the models apply (ball and goal in view, a goal already seen) the approach action is
-       offered next to the M repeated primitives; elsewhere only the repeated primitives.
-     - "targets" (the most literal reading): where the models apply, the actions are "go to
-       state k", s_d = the centroid of state k's observed data; repeated primitives only
-       where the models cannot apply (an object out of view) or no other state exists.
-     - "primitives": no Eq. (3) at all (ablation).
-     "goal" departs from the paper in also offering repeated primitives where the models
-     apply, because "targets" hardly learned: greedy success after 600 trials (500
-     evaluation starts, single runs, seeds and gamma varied) was 0.2-1 % in 4 runs of
-     "targets", 11-16 % in 2 of "primitives", 1-31 % in 9 of "goal". The greedy gradient
-     rule stalls between states it cannot reach in a straight line.
-  5. the tick's datum (primitive, z, z' - z) goes through the merge rule; a tick where an
-     object appears or disappears is a jump, not a gradient, and is not recorded.
-At the end of a trial: a goal gives reward 1 (terminal); a time-out bootstraps (it only
-truncates the trial); a ball or robot out is a failure. The readings the paper leaves open
-(its words: "We assign a reward value 1 when the ball was kicked into the goal or -0.1
-otherwise"), each a field, settled by `experiments.method2_readings` (600 learning trials,
-1000 greedy trials, seed 0, 65 deg camera; "L20": successes in the last 20 trials while
-learning, mean over trials 491-600; results/method2_readings/results.json):
-  - `reward_on` = "action" (default): -0.1 for every action that does not score; with
-    `failure_value` = "forever" a failure is worth -0.1 / (1 - gamma) (-1 at gamma 0.9, -10 at
-    0.99), the "-0.1 otherwise" of all the trials that would have followed. At gamma 0.99,
-    zero init: L20 7.2 %, greedy 17.7 %. "failure" (-0.1 only at a ball or robot out, once):
-    L20 10.3 %, greedy 4.5 % (4 seeds: 6.6 % / 3.5 %); "failure_timeout" (time-outs too):
-    7.3 % / 0.0 %; "action" with a failure worth -0.1 once: 0 % / 0 %, every greedy trial
-    drives the robot out of the field (leaving is the cheapest way to stop paying -0.1).
-  - `q_init` = "otherwise" (default): Q of every state-action before any update, and of a
-    state Eq. (4) has nothing to give (no representatives), is -0.1 / (1 - gamma), the value of
-    "-0.1 otherwise" for ever; "zero": Q = 0. The paper gives no initial Q. Why it matters
-    (diagnosis, results/method2_readings/multiseed.txt): with Q = 0 every value decays from
-    0 towards about -0.1 / (1 - gamma), by alpha (1 - gamma) of the gap per update, a time
-    constant of 400 updates per state-action at gamma 0.99. After 600 trials the values of a
-    state still differ mostly by how often each action was tried (all near -5.7 in seed 0,
-    within 0.2), so the greedy choice is the least-updated action, often the worst one
-    (seed 0: "backward" with ball and goal in view, which drives the robot out), and the
-    greedy policy changes from snapshot to snapshot: 2.0, 0.0, 17.2, 3.7, 3.5 % greedy
-    success (400 trials each) after 150, 300, 600, 900, 1110 trials of one run. The 17.7 % of
-    the first 600-trial probe was such a snapshot; the 1110-trial run scored 3.6 %. Starting
-    at the fixed point of "-0.1 for ever", an untried action is not optimistic, failures and
-    loops stay where they started, and only what led to a goal rises (the same dynamics as
-    method 1's Q-learning with reward 1 for a goal and 0 otherwise, shifted).
-  - `gamma` = 0.9 (default since the q_init diagnosis). Measured over 4 seeds (vmapped
-    learners, 600 trials, L20 here = success over learning trials 491-600, greedy over 300
-    starts per seed, `experiments.method2_multiseed`): zero init, gamma 0.99: L20 4.3 %,
-    greedy 2.7 %; zero, 0.95: 9.5 % / 1.0 %; zero, 0.9: 8.4 % / 10.7 %; "otherwise", 0.99:
-    8.0 % / 7.2 %; "otherwise", 0.9: 8.2 % / 12.0 % (per seed 0.3-27 %). A smaller gamma also
-    makes a loop lose 10 % of its value per action instead of 1 %.
-  - `tie_break` = "random" (greedy choice among equal Q at random; "first": the lowest index,
-    i.e. "forward" first among untried primitives). Measured at gamma 0.99, zero init (single
-    runs): "first" L20 4.5 %, greedy 0.1 %; "primitives" with "first" 13.9 % / 8.3 % (with
-    "random" 2.4 % / 25.8 %). The greedy policy's own tie-break made no difference: the base
-    probe repeated with random ties gave the same 17.7 % to the trial.
-  - the split threshold `SplitRule.var_threshold` = 5e-3 (the paper: "a certain threshold"):
-    the residual variances of the models (n >= 16) after 200 trials have median 2.1e-3, 90th
-    percentile 3.0e-3. 1e-3 gives 31-43 states and no better learning (4 seeds, zero init,
-    0.99: 7.3 % / 4.2 %; "otherwise", 0.9: 5.9 % / 5.0 %): finer memoryless states do not help.
-  - `action_set` = "goal" (Eq. (3) with s_d = the goal view, next to the 8 repeated
-    primitives): L20 7.2 %, greedy 17.7 %; "primitives" (the 8 primitives only): 2.4 % /
-    25.8 % (4 seeds at gamma 0.9, zero init: 9.8 % / 4.9 %); "targets" (Eq. (3) towards
-    another state's centroid): 0 % / 0 %. "goal" is kept: it is the only set that uses Eq. (3).
-  - `max_action_ticks` = 60 (30: L20 7.3 %, greedy 0.1 %; 500, i.e. no cap: 15.2 % / 2.2 %).
-  - `settle_ticks` = 0: every tick gives a datum (m, z, z' - z). The image delay (1 tick) and the
-    motor lag (0.1 s, 3 ticks) make z' - z show the motion of earlier ticks, so just after a switch
-    the gradient belongs to the previous primitive; with the default, the models' mean square
-    residual is 40 % of the mean square gradient over the observed data (per model 20-70 %; seed 0,
-    600 trials): the linear models explain little, and policy A's variance test mostly measures that. s > 0 records
-    a datum only once its primitive has run s ticks before it (4 seeds, 600 trials, `--set
-    settle_ticks=s`): s = 1: learning 8.4 %, greedy 0.1 %, 3-4 states; s = 4: 5.7 % / 3.4 %, 2-5
-    states (the cleaner gradients fit one linear model, so policy A hardly splits); s = 4 with
-    var_threshold 1e-3: 11.4 % / 6.8 %, 13-21 states; with 5e-4: 12.3 % / 3.8 %, 22-28 states.
-    Against the default's 8.2 % / 12.0 % none is better beyond the seed-to-seed spread; kept at 0.
-  - `outcome_label` = "action" (policy B's "desirable or undesirable result": did this action
-    score); "value" (did it lead to a state of higher max Q): L20 7.1 %, greedy 12.7 %;
-    "trial" (did its trial score; 4 seeds, 600 trials): learning 5.9 %, greedy 4.9 %, against
-    8.2 % / 12.0 % for "action".
-  - the camera (the experiments' --fov, scene param): 65 deg, the method 2 section's "narrow
-    angle of view"; 36 deg (method 1's): L20 14.5 %, greedy 7.3 %, 43 states.
-Single-run probes (seed 0, gamma 0.99, zero init unless said): differences of a few points,
-and greedy differences of 10 or more, are within the run-to-run noise.
-
-The data of each finished action are labelled "led to the goal" or "led elsewhere" (policy B); the
-models are refitted and regions split (policies A and B, `local_models.segment`);
-after a split the new Q is initialised from the old one by Eqs. (4)/(5) through the
-matrix T of representatives moving from old to new states. The target-action axis
-of Q is mapped with the same weights (our extension: those actions name states too).
+The learner of the paper's "THE SECOND METHOD", one jittable function (PureJaxRL style):
+`train = make_train(config, scene, params)`, then `train(key)` runs `config.num_trials`
+trials; `jax.vmap(train)(keys)` runs many learners at once, and vmapping over a stacked
+config sweeps its array fields. Per tick of a trial:
+  1. x -> z = x / scene.feature_scale; the features of an object out of view become
+     +-lost_value by the side it was lost to (zero-gradient models, paper Fig. 12);
+  2. state = the region of the nearest representative (datum);
+  3. an action lasts until the state changes (or `max_action_ticks`); then Eq. (1)
+     Q-learning with reward `reward_step`, and a new action, 90 % greedy / 10 % random;
+  4. actions (`action_set`): Q is [R, R + M + 1], R "go to state k", M repeated
+     primitives, one "approach the goal view"; Eq. (3) picks the primitive of a
+     model-driven action every tick, argmin_m |(s_d - z) - (A_m z + b_m)|^2, with s_d the
+     goal view ("goal", default), another state's centroid ("targets"), or none ("primitives");
+  5. the tick's datum (primitive, z, z' - z) goes through the merge rule (jumps, where an
+     object appears or disappears, are not recorded).
+A goal ends a trial with reward 1, a ball or robot out as a failure; a time-out only
+truncates it. Each action's data are labelled "led to the goal" or not (policy B), the
+models refitted and regions split (policies A and B, `local_models.segment`); Eqs. (4)/(5)
+carry Q over to the new states. The open readings (reward, failure value, initial Q, gamma,
+ties, action set, settle ticks, outcome label, camera) are `Method2Config` fields; what
+each alternative measured is in docs/results.md ("Method 2's readings, measured").
 """
 from __future__ import annotations
 
@@ -144,13 +59,13 @@ class Method2Config:
     lost_value: float = 2.0       # |constant| given to the features of an object out of view
     split: lm.SplitRule = lm.SplitRule()
     alpha: float = 0.25           # Q-learning rate
-    gamma: float = 0.9            # discount (module docstring: measured against 0.95 and 0.99)
+    gamma: float = 0.9            # discount (docs/results.md: measured against 0.95 and 0.99)
     explore: float = 0.1          # random action 10 % of the time
     reward_goal: float = 1.0
     reward_step: float = -0.1     # the paper's "-0.1 otherwise"; where it is paid: `reward_on`
-    reward_on: str = static("action")  # "action" | "failure" | "failure_timeout" (module docstring)
+    reward_on: str = static("action")  # "action" | "failure" | "failure_timeout" (docs/results.md)
     failure_value: str = static("forever")  # "forever": -0.1 / (1 - gamma); "once": -0.1
-    outcome_label: str = static("action")  # policy B's "result": "action" | "trial" | "value" (docstring)
+    outcome_label: str = static("action")  # policy B's "result": "action" | "trial" | "value" (docs/results.md)
     max_action_ticks: int = 60    # an action that has not left its state by then ends (~2 s)
     tie_break: str = static("random")  # equal Q: "random" action, or the "first" in index order
     q_init: str = static("otherwise")  # Q before any update: -0.1 / (1 - gamma) ("otherwise"), or 0
@@ -162,7 +77,7 @@ class Method2Config:
     max_splits: int = static(16)  # split tries per end-of-trial segmentation
     kmeans_iters: int = static(8)
     num_neighbours: int = static(0)  # targets: the k states nearest to z (0: every state)
-    action_set: str = static("goal")  # "goal" | "targets" | "primitives" (module docstring)
+    action_set: str = static("goal")  # "goal" | "targets" | "primitives" (docs/results.md)
     on_full: str = static("evict")  # "evict": documented eviction rule; "error": CapacityError
 
     def validate(self) -> "Method2Config":
@@ -227,7 +142,7 @@ def same_visibility(a: Obs, b: Obs):
 # Action layout of Q[R, R + M + 1]: R "go to state k" actions (Eq. (3) towards the centroid
 # of state k), M repeated primitives, then one "approach the goal view" action (Eq. (3)
 # towards the mean sensor vector seen just before the goals so far). `action_set` picks
-# which are offered (module docstring).
+# which are offered (module docstring, step 4; measured in docs/results.md).
 
 def action_mask(action_set: str, targets, target_ok, r, z, observed, goal_seen, num_primitives: int,
                 num_neighbours: int = 0):

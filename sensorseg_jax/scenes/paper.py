@@ -38,8 +38,8 @@ class SoccerWorld:
     ball_xy: jnp.ndarray    # f32[2]
     ball_vel: jnp.ndarray   # f32[2]
     # heading_cos_sin(theta), derived, never set by hand (`make_world`, `replace` keep it). XLA on
-    # CPU recomputes the reduction and series in every fusion that uses them (about 15 a tick);
-    # stored with the state they are computed once per tick: 1.16x env-ticks per CPU s.
+    # CPU would recompute the reduction and series in every fusion that uses them; stored with
+    # the state they are computed once per tick (measured: docs/results.md, Performance).
     cos_theta: jnp.ndarray  # f32
     sin_theta: jnp.ndarray  # f32
 
@@ -268,7 +268,7 @@ class PaperScene(Scene):
         x_cross = x0 + frac * (x1 - x0)
         goal = crossed_top & (jnp.abs(x_cross) < 0.5 * params.goal_width)
         # Per component, not jnp.any over [2]: a reduction over the minor axis of a [B, 2] array
-        # is a slow loop on XLA CPU (3 % of the step).
+        # is a slow loop on XLA CPU (docs/results.md, Performance).
         ball_out = (jnp.abs(after.ball_xy[0]) > half) | (jnp.abs(after.ball_xy[1]) > half)
         robot_out = (jnp.abs(after.robot_xy[0]) > half) | (jnp.abs(after.robot_xy[1]) > half)
         return jnp.where(goal, GOAL, jnp.where(ball_out, BALL_OUT,

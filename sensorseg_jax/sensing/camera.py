@@ -121,13 +121,13 @@ def project_scene(robot_xy, theta, ball_xy, params, cos_sin=None) -> CameraView:
 
 def update_memory(prev_side, view: CameraView) -> Obs:
     """Remember the side of the last sighting; `prev_side` None starts from the bearing."""
-    # x2 and x4 as one strided slice: 3 % faster per tick than a gather, and than a stack of
-    # two slices by far (XLA on CPU then recomputes the camera inside the [B, 2] stack).
+    # x2 and x4 as one strided slice, not a gather or a stack of two slices (XLA on CPU would
+    # recompute the camera inside the [B, 2] stack; docs/results.md, Performance).
     seen_side = jnp.where(view.x[1:4:2] < 0, -1, 1).astype(jnp.int32)
     fallback = view.bearing_side if prev_side is None else prev_side
     # A 0 / 1 blend, not a select on `visible`: XLA on CPU emits the select on the bool [B, 2]
-    # (transposed from its [2, B] compute layout) as a slow loop; the blend made the whole
-    # step 1.13x faster per CPU s, with the same integers.
+    # (transposed from its [2, B] compute layout) as a slow loop; the blend gives the same
+    # integers, faster (docs/results.md, Performance).
     seen = view.visible.astype(jnp.int32)
     side = seen * seen_side + (1 - seen) * fallback
     return Obs(x=view.x, visible=view.visible, side=side)
