@@ -146,6 +146,26 @@ def run_fine_grid_q(scene, params, cfg: CeilingConfig, key, starts, val_starts, 
                      "search_ticks": log["search_ticks"], "learning": log}
 
 
+def rung_key(seed: int, name: str):
+    """The key of rung `name` (only fine_grid_q draws from it)."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), 100 + RUNGS.index(name))
+
+
+def rung_summary(name, scene, params, cfg: CeilingConfig, key, starts, val_starts, seed, progress=False):
+    """One rung on `starts`: (evaluation summary, extra record). `val_starts()` gives the
+    validation starts (called by fine_grid_q only); `key` is `rung_key(seed, name)`."""
+    if name == "oracle":
+        return ev.evaluate(scene, params, starts, C.oracle_for_scene(scene, params, cfg.law)), {}
+    if name in ("observation_controller", "observation_memoryless"):
+        pol = C.ObservationController.for_scene(scene, params, cfg.law, memory=name == "observation_controller")
+        return ev.evaluate(scene, params, starts, pol), {}
+    if name == "repeat_forward":
+        return ev.evaluate(scene, params, starts, RepeatPrimitive(scene.primitive_names.index("forward"))), {}
+    if name == "fine_grid_q":
+        return run_fine_grid_q(scene, params, cfg, key, starts, val_starts(), seed, progress)
+    raise ParamError(f"unknown rung {name!r}; rungs are {', '.join(RUNGS)}")
+
+
 def run_rungs(cfg: CeilingConfig, seed: int, out: Path, fresh: bool = False, progress: bool = True,
               only=RUNGS):
     """Run (or reload) every rung (of `only`); each finished rung is written at once."""
@@ -166,24 +186,15 @@ def run_rungs(cfg: CeilingConfig, seed: int, out: Path, fresh: bool = False, pro
         return drawn[kind]
 
     rungs = []
-    for i, name in enumerate(RUNGS):
+    for name in RUNGS:
         if name not in only:
             continue
-        key = jax.random.fold_in(jax.random.PRNGKey(seed), 100 + i)
+        key = rung_key(seed, name)
 
         def compute(name=name, key=key):
             t0 = time.perf_counter()
-            extra = {}
-            starts = starts_of("eval")
-            if name == "oracle":
-                summary = ev.evaluate(scene, params, starts, C.oracle_for_scene(scene, params, cfg.law))
-            elif name in ("observation_controller", "observation_memoryless"):
-                pol = C.ObservationController.for_scene(scene, params, cfg.law, memory=name == "observation_controller")
-                summary = ev.evaluate(scene, params, starts, pol)
-            elif name == "repeat_forward":
-                summary = ev.evaluate(scene, params, starts, RepeatPrimitive(scene.primitive_names.index("forward")))
-            else:
-                summary, extra = run_fine_grid_q(scene, params, cfg, key, starts, starts_of("val"), seed, progress)
+            summary, extra = rung_summary(name, scene, params, cfg, key, starts_of("eval"),
+                                          lambda: starts_of("val"), seed, progress)
             return {**rung_result(name, summary, time.perf_counter() - t0, **extra),
                     "starts_digest": starts_of("digest")}
 

@@ -31,9 +31,11 @@ from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.learning.policy import EpsilonPolicy
 from sensorseg_jax.methods import grid as G
 from sensorseg_jax.methods import method1 as M
+from sensorseg_jax.params import ParamError, widened
 from sensorseg_jax.plotting.states import table1_figure
 from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene, scene_names
+from sensorseg_jax.sensing.camera import seen_through
 
 PAPER = {
     "previous_work": {"num_states": 243, "search_ticks": 500_000_000, "success_rate": 0.774},
@@ -54,10 +56,34 @@ class WorldReadings:
     ball_decay_period: float | None = None   # s the ball's speed takes to fall by x0.8
     walls: bool | None = None                # walled field instead of an open one
     trial_ticks: int | None = None           # time limit of a trial
+    # The wide-view test (issue 22, experiments.wide_view): the robot sees through a camera of
+    # this horizontal angle (deg), its focal length kept and the image widened
+    # (`params.widened`), while learning and in evaluation. The evaluation starts stay the
+    # scene camera's (Table 1's poses, drawn at 36 deg), their first view re-projected
+    # (`starts`). None: the scene's camera (Table 1, bit-identical).
+    view_deg: float | None = None
+
+    def __post_init__(self):
+        if self.view_deg is not None:
+            v = self.view_deg
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < 180):
+                raise ParamError(f"view_deg={v!r} must be a view angle in degrees in (0, 180)")
 
     def apply(self, params):
-        changes = {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
-        return params.replace(**changes) if changes else params
+        changes = {k: v for k, v in dataclasses.asdict(self).items() if v is not None and k != "view_deg"}
+        params = params.replace(**changes) if changes else params
+        return params if self.view_deg is None else params.replace(camera=widened(params.camera, self.view_deg))
+
+    def starts(self, scene, num_trials: int, seed: int):
+        """`evaluation.make_starts` under these readings. With view_deg set, the poses are drawn
+        without it (the scene camera's: Table 1's poses with the same key) and their first
+        observation is re-projected through the widened camera (`camera.seen_through`)."""
+        params = self.apply(scene.default_params()).validate()
+        if self.view_deg is None:
+            return ev.make_starts(scene, params, num_trials, seed)
+        drawn = dataclasses.replace(self, view_deg=None).apply(scene.default_params()).validate()
+        starts = ev.make_starts(scene, drawn, num_trials, seed)
+        return starts if params == drawn else seen_through(scene, starts, params)   # the scene's own angle: as drawn
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,10 +153,10 @@ def _row_compute(cfg: Table1Config, seed: int, method: str, progress: bool = Fal
     params = cfg.world.apply(scene.default_params()).validate()
     t0 = time.perf_counter()
     with TM.PhaseTimer() as timer:   # timing: compile vs run seconds, per phase
-        starts = ev.make_starts(scene, params, cfg.trials, seed)
+        starts = cfg.world.starts(scene, cfg.trials, seed)
         key = jax.random.fold_in(jax.random.PRNGKey(seed), METHODS.index(method))
         if method == "previous_work":
-            val_starts = ev.make_starts(scene, params, cfg.val_trials, seed + 1_000_003)
+            val_starts = cfg.world.starts(scene, cfg.val_trials, seed + 1_000_003)
             row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
         else:
             row = run_method1(scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon)

@@ -36,6 +36,25 @@ class CameraParams:
         return 0.5 * self.image_width / jnp.tan(jnp.deg2rad(0.5 * self.fov_deg))
 
 
+def widened(camera: CameraParams, fov_deg: float) -> CameraParams:
+    """`camera` with a horizontal view angle of `fov_deg`, its focal length kept (a wider image).
+
+    The image width becomes image_width * tan(fov_deg / 2) / tan(camera.fov_deg / 2), the height
+    stays, so focal_px stays and every feature keeps its scale: an object inside both views has
+    the same x1..x5 in both. For the paper's 36 deg, 512 px camera: 512 tan(fov_deg / 2) / tan(18 deg).
+    The camera's own angle gives it back unchanged (the wide-view test, issue 22).
+    """
+    if isinstance(fov_deg, (bool, np.bool_)) or not isinstance(fov_deg, (int, float, np.integer, np.floating)):
+        raise ParamError(f"fov_deg={fov_deg!r} must be a number of degrees in (0, 180)")
+    if not (np.isfinite(fov_deg) and 0 < fov_deg < 180):
+        raise ParamError(f"fov_deg={fov_deg!r} must be in (0, 180)")
+    fov_deg = float(fov_deg)
+    if fov_deg == float(camera.fov_deg):
+        return camera
+    scale = np.tan(np.deg2rad(0.5 * fov_deg)) / np.tan(np.deg2rad(0.5 * float(camera.fov_deg)))
+    return camera.replace(image_width=float(camera.image_width) * float(scale), fov_deg=fov_deg)
+
+
 @pytree_dataclass
 class SoccerParams:
     """Simulation II (the `paper` scene). Lengths in m, times in s, speeds in m/s."""
@@ -147,5 +166,5 @@ def _check(name, value, ok, why):
         raise ParamError(f"{name}={value!r} {why}")
 
 
-__all__ = ["CameraParams", "SoccerParams", "GridParams", "ParamError", "PRIMITIVE_SETS",
+__all__ = ["CameraParams", "widened", "SoccerParams", "GridParams", "ParamError", "PRIMITIVE_SETS",
            "check_batch_size"]

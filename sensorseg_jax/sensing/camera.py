@@ -131,3 +131,23 @@ def update_memory(prev_side, view: CameraView) -> Obs:
     seen = view.visible.astype(jnp.int32)
     side = seen * seen_side + (1 - seen) * fallback
     return Obs(x=view.x, visible=view.visible, side=side)
+
+
+def seen_through(scene, starts, params):
+    """Starts (a batch of the paper scene's SceneStates at t = 0, as drawn) with their first
+    observation re-projected through `params`' camera: the same poses seen through another view.
+
+    A reset observes its pose through the camera it was drawn with; this gives exactly what a
+    reset with `params` would have observed at those poses (no lost-side memory yet). The
+    wide-view test (issue 22) draws the Table 1 starts with the 36 deg camera and lets the robot
+    see them through a widened one (`params.widened`).
+    """
+    import jax
+
+    from sensorseg_jax.params import ParamError
+
+    if getattr(scene, "name", None) != "paper":
+        raise ParamError(f"seen_through: the scene {getattr(scene, 'name', scene)!r} has no analytic camera "
+                         f"to re-project through (the paper scene only)")
+    obs = jax.jit(jax.vmap(lambda w: update_memory(None, scene.view(w, params))))(starts.world)
+    return starts.replace(obs=obs)
