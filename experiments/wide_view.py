@@ -124,6 +124,15 @@ def cell_record(kind: str, name: str, view: float, raw: dict) -> dict:
             "starts_digest": raw.get("starts_digest")}
 
 
+def row_spec(t1cfg: T1.Table1Config, method: str, seed: int) -> dict:
+    """What a row's saved cell is keyed on: Table 1's config less the other rows' own sections
+    (a field named after another row of METHODS), so a row added to table1 later (with its
+    config field) does not invalidate the cells already saved; any other change does."""
+    others = set(T1.METHODS) - {method}
+    cfg = {f.name: getattr(t1cfg, f.name) for f in dataclasses.fields(t1cfg) if f.name not in others}
+    return {"kind": "row", "method": method, "cfg": cfg, "seed": seed}
+
+
 def run_view(cfg: WideViewConfig, view: float, seed: int, rows, rungs, out: Path, fresh: bool, progress: bool):
     """Every row and rung of one view (each loaded or computed and saved at once), and the starts' digests."""
     t1cfg = cfg.at(view)
@@ -145,7 +154,7 @@ def run_view(cfg: WideViewConfig, view: float, seed: int, rows, rungs, out: Path
                "both_in_view": float(np.mean(np.all(np.asarray(starts.obs.visible), axis=1)))}
     cells = {}
     for method in rows:
-        raw = load_or_run(folder / f"{method}.json", {"kind": "row", "method": method, "cfg": t1cfg, "seed": seed},
+        raw = load_or_run(folder / f"{method}.json", row_spec(t1cfg, method, seed),
                           lambda method=method: T1._row_compute(t1cfg, seed, method, progress=progress), fresh)
         cells[method] = {**cell_record("row", method, view, raw), "record": raw}
         _report(cells[method], progress)
