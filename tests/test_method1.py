@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 
 from sensorseg_jax.learning import evaluation as ev
+from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.params import GridParams, ParamError
 from sensorseg_jax.scenes import make_scene
+from sensorseg_jax.sensing.obs import Obs
 
 SCENE = make_scene("gridworld")
 PARAMS = GridParams()
@@ -88,12 +90,29 @@ def test_the_policy_reaches_the_goal_from_almost_everywhere(built, switch_on, fl
     assert result["mean_ticks_to_goal"] < 2 * 50
 
 
+def _walk(policy, path):
+    """(ticks held, primitive) after each tick of `policy` along the positions `path`."""
+    obs0 = SCENE.state_at(path[0], PARAMS).obs
+    carry, out = policy.init(obs0), []
+    for pos in path:
+        prim, carry = policy.act(carry, SCENE.state_at(pos, PARAMS).obs, None)
+        out.append((int(carry.ticks), int(prim)))
+    return out
+
+
 def test_fixed_length_actions_decide_every_tick(built):
-    pol = dataclasses.replace(built.policy, action_ticks=jnp.int32(1))
-    obs = SCENE.state_at([50.0, 20.0], PARAMS).obs
-    carry = pol.init(obs)
-    _, carry = pol.act(carry, obs, None)
-    assert int(carry.ticks) == 1 and bool(carry.ticks >= pol.action_ticks)  # expired: decides next tick
+    """With action_ticks = 1 (the fixed-length reference) every tick is a decision: the held
+    count restarts at 1 and the primitive is the current state's, also where no rule ends
+    the action (x standing still in one state, then crossing into other states)."""
+    path = [[50.0, 20.0]] * 4 + [[50.0 + 6 * k, 20.0 + 2 * k] for k in range(1, 8)]
+    own = [int(built.policy.actions[built.policy.state_of(SCENE.state_at(p, PARAMS).obs)]) for p in path]
+    assert len(set(own)) > 1                       # the path crosses states with other actions
+    fixed = _walk(dataclasses.replace(built.policy, action_ticks=jnp.int32(1)), path)
+    assert [t for t, _ in fixed] == [1] * len(path)
+    assert [a for _, a in fixed] == own
+    # the same walk with the construction interval holds the first action: the checks above see it
+    held = _walk(built.policy, path)
+    assert [t for t, _ in held[:4]] == [1, 2, 3, 4] and [a for _, a in held[:4]] == own[:1] * 4
 
 
 def test_config_errors_name_the_field():
@@ -193,3 +212,97 @@ def test_a_log_build_is_deterministic_and_its_policy_scores(log_built):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     starts = ev.make_starts(SCENE, PARAMS, 500, seed=3)
     assert ev.evaluate(SCENE, PARAMS, starts, result.policy)["success_rate"] > 0.5
+
+
+# ---- the decision rules of Method1Policy.act, on hand-made ellipsoids ----
+
+def _disc(centre, radius):
+    """A 2-D ellipsoid that is the disc of `radius` around `centre` (Delta <= m + 2 = 4)."""
+    cov = np.eye(2, dtype=np.float32) * radius ** 2 / 4.0
+    return np.asarray(centre, np.float32), cov, np.linalg.inv(np.linalg.cholesky(cov)).astype(np.float32)
+
+
+def hand_policy(switch_on, lost_switch=True, action_ticks=100):
+    """A: stage 1 at (0, 0) r 1; B, C: stage 2 at (3, 0) and (5, 0), r 1.5 (they overlap
+    around x = 4); D: stage 3 at (3, 3) r 1. Slot j takes primitive j; lost codes 0, 1, 2
+    take primitives 4, 5, 6."""
+    discs = [_disc((0, 0), 1.0), _disc((3, 0), 1.5), _disc((5, 0), 1.5), _disc((3, 3), 1.0)]
+    ells = E.Ellipsoids(mean=jnp.asarray(np.stack([d[0] for d in discs])),
+                        cov=jnp.asarray(np.stack([d[1] for d in discs])),
+                        whiten=jnp.asarray(np.stack([d[2] for d in discs])),
+                        active=jnp.ones(4, bool), rank=jnp.array([1, 2, 2, 3], jnp.int32))
+    # per-slot / per-code run lengths (the `overrun` reading, off here), where the policy has them
+    runs = {name: jnp.full(n, action_ticks, jnp.int32) for name, n in (("slot_ticks", 4), ("lost_ticks", 3))
+            if name in {f.name for f in dataclasses.fields(M.Method1Policy)}}
+    return M.Method1Policy(ells=ells, actions=jnp.arange(4, dtype=jnp.int32),
+                           lost_actions=jnp.array([4, 5, 6], jnp.int32), action_ticks=jnp.int32(action_ticks),
+                           switch_on=switch_on, lost_switch=lost_switch, **runs)
+
+
+def seen(x):
+    return Obs(x=jnp.asarray(x, jnp.float32), visible=jnp.array([True]), side=jnp.array([1], jnp.int32))
+
+
+def lost(side):
+    return Obs(x=jnp.zeros(2, jnp.float32), visible=jnp.array([False]), side=jnp.array([side], jnp.int32))
+
+
+def _decides(policy, first, then, ticks=1):
+    """Act on `first` (a decision: the policy starts with none held), hold for `ticks`, then act
+    on `then`: whether that is a decision (the held count restarts) and the primitive."""
+    carry = policy.init(first)
+    prim0, carry = policy.act(carry, first, None)
+    for _ in range(ticks - 1):
+        prim0, carry = policy.act(carry, first, None)
+    prim, after = policy.act(carry, then, None)
+    return bool(after.ticks == 1), int(prim), int(prim0)
+
+
+RULES = ("lower_stage", "lower_or_leave", "stage_change", "state_change")
+
+
+@pytest.mark.parametrize("case, then, decide, new_prim", [
+    # in C only: the same stage, another state, B left       (C's primitive is 2)
+    ("same stage, B left", [4.8, 0.0], (False, True, False, True), 2),
+    # in D only: a higher stage, B left
+    ("higher stage", [3.0, 2.2], (False, True, True, True), 3),
+    # still inside B, but C is nearer: the owner changes, the stage and B's ellipsoid do not
+    ("owner changes inside B", [4.2, 0.0], (False, False, False, True), 2),
+    # in A: a lower stage ends the action under every rule
+    ("lower stage", [0.5, 0.0], (True, True, True, True), 0),
+    # outside every state, B still the nearest: only leaving B ends the action (B's own primitive)
+    ("left every state", [3.0, -2.0], (False, True, False, False), 1),
+])
+def test_each_switch_rule_decides_as_documented(case, then, decide, new_prim):
+    """Every pair of rules decides differently in at least one of these cases (held in B)."""
+    for rule, want in zip(RULES, decide):
+        got, prim, first = _decides(hand_policy(rule), seen([3.0, 0.0]), seen(then), ticks=3)
+        assert first == 1, (case, rule)                          # B's primitive was held
+        assert got == want, (case, rule)
+        assert prim == (new_prim if want else 1), (case, rule)
+
+
+def test_a_decision_outside_every_state_ends_in_the_first_state_entered():
+    for rule in RULES:   # chosen outside every state (the nearest is B): entering B ends it
+        got, prim, first = _decides(hand_policy(rule), seen([3.0, -2.0]), seen([3.0, -1.0]), ticks=3)
+        assert first == 1 and got and prim == 1, rule
+    for rule in RULES[:3]:   # still outside: the action goes on (state_change re-decides there)
+        assert _decides(hand_policy(rule), seen([3.0, -2.0]), seen([3.0, -2.1]), ticks=3)[:2] == (False, 1), rule
+
+
+def test_the_lost_switch_and_the_interval():
+    for rule in RULES:
+        # the view is lost: the lost code's primitive (lost right: code 2 -> primitive 6)
+        got, prim, _ = _decides(hand_policy(rule), seen([3.0, 0.0]), lost(+1), ticks=3)
+        assert (got, prim) == (True, 6), rule
+        without = _decides(hand_policy(rule, lost_switch=False), seen([3.0, 0.0]), lost(+1), ticks=3)
+        assert without[:2] == (False, 1), rule      # without the switch no rule ends it out of view
+        # lost left, then lost right: a change of lost code ends the action only with the switch
+        assert _decides(hand_policy(rule), lost(-1), lost(+1), ticks=3)[:2] == (True, 6), rule
+        assert _decides(hand_policy(rule, lost_switch=False), lost(-1), lost(+1), ticks=3)[:2] == (False, 5), rule
+        assert _decides(hand_policy(rule), lost(-1), lost(-1), ticks=3)[:2] == (False, 5), rule
+        # the construction interval ends any action: held 3 ticks of 3, the next tick decides
+        assert _decides(hand_policy(rule, action_ticks=3), seen([3.0, 0.0]), seen([4.8, 0.0]), ticks=3)[:2] \
+            == (True, 2), rule
+        assert _decides(hand_policy(rule, action_ticks=3), seen([3.0, 0.0]), seen([4.2, 0.0]), ticks=2)[:2] \
+            == (rule == "state_change", 2 if rule == "state_change" else 1), rule

@@ -63,6 +63,22 @@ class Toy(Experiment):
         return [{"value": float(v), "n": n} for v in vals]
 
 
+class PidToy(Toy):
+    """Toy whose metrics also name the process that ran the batch (`worker_pid`)."""
+
+    def run_batch(self, configs, seeds):
+        return [{**m, "worker_pid": os.getpid()} for m in super().run_batch(configs, seeds)]
+
+
+def worker_pids(out):
+    return {r["metrics"]["worker_pid"] for r in ResultStore(out).records() if r["metrics"]}
+
+
+def without_pid(out):
+    return {k: {**r, "metrics": r["metrics"] and {m: v for m, v in r["metrics"].items() if m != "worker_pid"}}
+            for k, r in by_key(out).items()}
+
+
 def toy_grid(scales, seeds=(0, 1), **extra):
     return parse_grid({"seeds": list(seeds), "sweep": [{"scale": list(scales), **extra}]})
 
@@ -282,18 +298,20 @@ def test_batches_shard_over_two_host_devices():
 def test_ray_backend_matches_local(tmp_path):
     ray = pytest.importorskip("ray", reason="ray not installed (pip install -e '.[cluster]')")
     grid = toy_grid([1.0, -2.0, 0.5], seeds=(0, 1, 2))
-    run_sweep(Toy(), grid.points, tmp_path / "local", progress=False, batch_size=2)
+    run_sweep(PidToy(), grid.points, tmp_path / "local", progress=False, batch_size=2)
     # Workers import this module (Toy, ToyConfig) by name, as they would any experiment's.
     ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False,
              runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}})
     try:
-        counts = run_sweep(Toy(), grid.points, tmp_path / "ray", backend="ray", progress=False, batch_size=2)
+        counts = run_sweep(PidToy(), grid.points, tmp_path / "ray", backend="ray", progress=False, batch_size=2)
         pids = {r["meta"]["pid"] for r in ResultStore(tmp_path / "ray").records()}
     finally:
         ray.shutdown()
     assert counts["ok"] == 6 and counts["failed"] == 3 and counts["lost"] == 0
-    assert by_key(tmp_path / "ray") == by_key(tmp_path / "local")
+    assert without_pid(tmp_path / "ray") == without_pid(tmp_path / "local")
     assert pids == {os.getpid()}  # records are written by the driver, one per key
+    ran = worker_pids(tmp_path / "ray")   # ... and the batches ran in Ray's worker processes
+    assert ran and os.getpid() not in ran, ran
 
 
 # --- local worker processes (one core, one XLA thread each) -------------------------------------
@@ -302,11 +320,14 @@ def test_local_workers_match_in_process(tmp_path, monkeypatch):
     from sensorseg_jax._xla import worker_count
 
     grid = toy_grid([1.0, -2.0, 0.5], seeds=(0, 1, 2))
-    run_sweep(Toy(), grid.points, tmp_path / "one", progress=False, batch_size=2)
+    run_sweep(PidToy(), grid.points, tmp_path / "one", progress=False, batch_size=2)
     # Spawned workers import this module (Toy, ToyConfig) by name.
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    counts = run_sweep(Toy(), grid.points, tmp_path / "two", progress=False, batch_size=2, workers=2)
+    counts = run_sweep(PidToy(), grid.points, tmp_path / "two", progress=False, batch_size=2, workers=2)
     assert counts["ok"] == 6 and counts["failed"] == 3 and counts["lost"] == 0
-    assert by_key(tmp_path / "two") == by_key(tmp_path / "one")
+    assert without_pid(tmp_path / "two") == without_pid(tmp_path / "one")
+    assert worker_pids(tmp_path / "one") == {os.getpid()}
     assert {r["meta"]["pid"] for r in ResultStore(tmp_path / "two").records()} == {os.getpid()}
+    ran = worker_pids(tmp_path / "two")   # the batches ran in the pool's processes, not this one
+    assert ran and os.getpid() not in ran, ran
     assert worker_count(1, 5) == 1 and worker_count(4, 2) == 2 and worker_count(0, 100) >= 1
