@@ -13,7 +13,13 @@ from sensorseg_jax.scenes.paper import PaperScene
 from tests.test_numpy_step import _starts
 
 SCENE = PaperScene()
-pytestmark = pytest.mark.skipif(c_step.load() is None, reason=f"no C reference step: {c_step.why_not()}")
+# Only a missing compiler skips: a step.c that does not compile (or load) fails the tests below.
+pytestmark = pytest.mark.skipif(c_step.compiler() is None, reason="no C compiler ($CC, default cc, not on PATH)")
+
+
+def test_step_c_compiles_and_loads():
+    c_step.build()    # raises with the compiler's message when step.c does not compile
+    assert c_step.load() is not None, c_step.why_not()
 
 
 def _compare(got, ref, tie, k):
