@@ -12,7 +12,6 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import jaxlib
 import numpy as np
 import pytest
 
@@ -23,14 +22,33 @@ from sensorseg_jax.methods import local_models as lm
 LAPACK = re.compile(r'custom_call_target="[^"]*(potrf|trsm|getrf|lapack)', re.I)
 
 
+def _jaxlib_before_0_11() -> bool:
+    """The criterion of linalg.lapack_can_deadlock, written independently: the installed
+    distribution's version (not jaxlib.__version__), compared as release numbers."""
+    from importlib.metadata import version
+
+    release = re.match(r"(\d+)\.(\d+)", version("jaxlib"))
+    return (int(release[1]), int(release[2])) < (0, 11)
+
+
+OLD_JAXLIB = _jaxlib_before_0_11()
+
+
+@pytest.mark.parametrize("version, can_deadlock", [
+    ("0.10.2", True), ("0.10.0", True), ("0.4.38", True), ("0.9.9", True), ("0.10.2.dev20250101", True),
+    ("0.11.0", False), ("0.11.2", False), ("0.12.1", False), ("1.0.0", False), ("1.2", False)])
+def test_lapack_can_deadlock_before_jaxlib_0_11_only(version, can_deadlock):
+    assert linalg.lapack_can_deadlock(version) is can_deadlock
+
+
 def test_the_package_installs_the_lowering_on_import():
-    assert linalg._installed == linalg.lapack_can_deadlock(jaxlib.__version__)
+    assert linalg._installed is OLD_JAXLIB
     from sensorseg_jax.scenes import cpu_linalg
 
     assert cpu_linalg is linalg   # the old name
 
 
-@pytest.mark.skipif(not linalg.lapack_can_deadlock(jaxlib.__version__), reason="jaxlib >= 0.11: LAPACK kept")
+@pytest.mark.skipif(not OLD_JAXLIB, reason="jaxlib >= 0.11: LAPACK kept")
 def test_method1_fit_and_method2_solve_compile_without_lapack_and_match_numpy():
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(16, 40, 5)).astype(np.float32) * np.array([1, 10, 100, 0.1, 3], np.float32)

@@ -89,7 +89,10 @@ def test_small_cpu_linalg_matches_numpy_and_leaves_no_lapack_calls():
     spd = a @ np.swapaxes(a, -1, -2) + 12 * np.eye(12, dtype=np.float32)
     low = jax.jit(lambda x: jnp.linalg.cholesky(x))
     assert np.allclose(low(spd), np.linalg.cholesky(spd.astype(np.float64)), atol=1e-5)
-    if cpu_linalg._installed:
+    from tests.test_linalg import OLD_JAXLIB   # jaxlib < 0.11, read independently of the package
+
+    assert cpu_linalg._installed is OLD_JAXLIB
+    if OLD_JAXLIB:
         text = low.lower(spd).compile().as_text()
         assert not re.findall(r'custom_call_target="[^"]*potrf', text)
     tri = np.tril(a) + 6 * np.eye(12, dtype=np.float32)
