@@ -157,6 +157,30 @@ def test_pixel_features_are_zero_without_colours():
     assert not visible.any() and np.all(x == 0)
 
 
+def test_a_failing_context_with_the_libraries_installed_raises_instead_of_skipping(monkeypatch):
+    """Only a missing install is a reason to skip the camera tests: a context that cannot be made
+    although every library loads is raised (the rig fixture then fails instead of skipping)."""
+    from sensorseg_jax.sensing import render
+
+    class Broken:
+        def __init__(self, width, height):
+            raise RuntimeError("no framebuffer configuration")
+
+    def no_module(backend):
+        raise ImportError("No module named 'OpenGL'")
+
+    monkeypatch.setattr(render._gl_env, "backend_error", lambda backend: None)
+    monkeypatch.setattr(render, "_context_class", lambda backend: Broken)
+    render.gl_unavailable.cache_clear()
+    try:
+        with pytest.raises(RuntimeError, match="no offscreen context can be made.*no framebuffer configuration"):
+            render.gl_unavailable("egl")
+        monkeypatch.setattr(render, "_context_class", no_module)   # no PyOpenGL: a missing install
+        assert "cannot be imported" in render.gl_unavailable("egl")
+    finally:
+        render.gl_unavailable.cache_clear()
+
+
 # Run in a fresh interpreter whose ctypes cannot load libOSMesa (whether or not it is installed):
 # the probe must say so without importing PyOpenGL, and the camera tests must skip, not error.
 _NO_OSMESA = """

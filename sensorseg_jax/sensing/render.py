@@ -47,25 +47,33 @@ def _context_class(backend: str):
 
 @functools.lru_cache(maxsize=None)
 def gl_unavailable(backend: str | None = None) -> str | None:
-    """Why no offscreen GL context can be made for `backend` (default: MUJOCO_GL), or None.
+    """Why `backend` (default: MUJOCO_GL) has no offscreen GL because something is not
+    installed, or None; raises RuntimeError when everything is installed but no context
+    can be made (a broken driver or a bug: not a reason to skip the rendered camera).
 
     Probed once per backend. The backend's shared library is loaded with ctypes before
     PyOpenGL is imported: without libOSMesa, PyOpenGL's import fails half way (an
     AttributeError on `glGetError`) and leaves broken modules behind, so it is not tried
-    (see `sensorseg_jax._gl_env`). Then a 1 x 1 context is made and freed.
+    (see `sensorseg_jax._gl_env`). A context module that cannot be imported (no PyOpenGL)
+    is missing too. Then a 1 x 1 context is made and freed.
     """
     backend = _backend() if backend is None else backend
     reason = _gl_env.backend_error(backend)
     if reason is not None:
         return reason
     try:
-        context = _context_class(backend)(1, 1)
+        context_class = _context_class(backend)
+    except ImportError as err:
+        return f"MUJOCO_GL={backend}: its GL context module cannot be imported ({err})"
+    try:
+        context = context_class(1, 1)
         try:
             context.make_current()
         finally:
             context.free()
-    except Exception as err:  # noqa: BLE001  (any failure means: no usable context)
-        return f"MUJOCO_GL={backend}: no offscreen GL context ({type(err).__name__}: {err})"
+    except Exception as err:
+        raise RuntimeError(f"MUJOCO_GL={backend}: the GL libraries load but no offscreen context can be made "
+                           f"({type(err).__name__}: {err})") from err
     return None
 
 
