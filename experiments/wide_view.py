@@ -182,6 +182,21 @@ def _report(cell, progress):
               f"({cell['wall_seconds']:.0f} s)", flush=True)
 
 
+NOTES = """How it is run (`experiments.wide_view`):
+- Camera: the 36° camera's focal length kept, the image widened to 512 tan(W/2) / tan(18°) px
+  (`params.widened`), the height unchanged: an object inside both views has the same x1..x5.
+- Starts: the paper scene's reset rejects poses where the ball or the goal is out of view, so the
+  starts depend on the camera. Every cell runs on Table 1's starts: drawn with the 36° camera from the
+  seed (the same key as `experiments.table1`), their first observation re-projected through the view.
+  The pose digest is the same at every view (results.json, `starts.per_view`). previous_work's
+  validation starts are drawn the same way.
+- Learning: each row is built / trained through the view with Table 1's config and key; its learning
+  resets are drawn with the wide camera (ball and goal in the wide view). previous_work keeps the
+  hand-designed grid's thresholds in pixels (thirds of the nominal ranges), so its outer x2 / x4 cells
+  take in what the wider image adds. fine_grid_q takes its cut points from starts seen through the view.
+- The rungs' laws read the wide camera's geometry; the oracle sees the true poses (the same at every view)."""
+
+
 def markdown(cells, views, names, meta: str) -> str:
     """Names x views: success % (ball out / robot out / time-out); then each cell's details."""
     head = "| row / rung | " + " | ".join(f"{view_label(v)}°" for v in views) + " |"
@@ -207,7 +222,7 @@ def markdown(cells, views, names, meta: str) -> str:
                          f"{states} | {ticks} | {f['goal']} | {f['ball_out']} | {f['robot_out']} | "
                          f"{f['timeout']}: {f['timeout_loop']} / {f['timeout_stuck']} / {f['timeout_other']} | "
                          f"{c['wall_seconds']:.0f} |")
-    return "\n".join(lines) + f"\n\n{meta}\n"
+    return "\n".join(lines) + f"\n\n{meta}\n\n{NOTES}\n"
 
 
 def figure(cells, views, names, path, title):
