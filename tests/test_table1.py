@@ -1,11 +1,37 @@
 """Table 1 end to end on a smoke budget: schema, identical starts, resume."""
+import dataclasses
 import json
+from types import SimpleNamespace
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from experiments import table1
+from sensorseg_jax.learning.policy import EpsilonPolicy
+from sensorseg_jax.methods import grid as G
+from sensorseg_jax.sensing.camera import FEATURE_RANGES
+from sensorseg_jax.sensing.obs import Obs
 from sensorseg_jax._xla import worker_count
 from sensorseg_jax.results import fingerprint
+
+
+def grid_state_counts():
+    """Distinct hand-designed states over one observation in the middle of every cell of thirds
+    (ball and goal seen), and with each object also lost to either side."""
+    mids = [np.array([lo + (k + 0.5) * (hi - lo) / 3 for k in range(3)]) for lo, hi in FEATURE_RANGES]
+    x = np.stack(np.meshgrid(*mids, indexing="ij"), -1).reshape(-1, 5).astype(np.float32)
+    th = G.GridThresholds.thirds()
+    state = jax.vmap(lambda x, vis, side: G.grid_state(th, Obs(x=x, visible=vis, side=side)))
+    seen = np.asarray(state(jnp.asarray(x), jnp.ones((len(x), 2), bool), jnp.ones((len(x), 2), jnp.int32)))
+    every = set(seen.tolist())
+    for vis in ([True, False], [False, True], [False, False]):
+        for side in ([-1, -1], [-1, 1], [1, -1], [1, 1]):
+            n = len(x)
+            every |= set(np.asarray(state(jnp.asarray(x), jnp.tile(jnp.array(vis), (n, 1)),
+                                          jnp.tile(jnp.array(side, jnp.int32), (n, 1)))).tolist())
+    return len(set(seen.tolist())), len(every)
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +50,12 @@ def test_results_schema(smoke_run):
         lo, hi = row["success_ci95"]
         assert 0 <= lo <= row["success_rate"] <= hi <= 1
         assert row["search_ticks"] > 0
-    assert res["rows"][0]["num_states"] == 243
+    # the baseline's states: the grid's own count of distinct states, not a number copied into the row
+    observed, with_lost = grid_state_counts()
+    assert res["rows"][0]["num_states"] == observed == 243
+    assert res["rows"][0]["num_states_with_lost"] == with_lost == G.NUM_STATES
+    proposed = res["rows"][1]
+    assert proposed["num_states"] == sum(proposed["construction"]["states_per_stage"]) > 0
     assert set(res["paper"]) == {"previous_work", "proposed", "fixed_length"}
     assert res["paper"]["proposed"]["success_rate"] == pytest.approx(0.833)
     for key in ("config", "seed", "total_wall_seconds", "versions", "device"):
@@ -46,11 +77,70 @@ def test_a_rerun_reuses_finished_rows(smoke_run, tmp_path):
     table1.main(["--smoke", "--out", str(out), "--no-progress", "--seed", "3"])
     after = {p.name: p.read_text() for p in (out / "rows").iterdir()}
     assert before == after
-    # another seed is another run: nothing reused
-    spec = {"method": "proposed", "cfg": table1.Table1Config.smoke(), "seed": 3}
-    assert fingerprint(spec) != fingerprint({**spec, "seed": 4})
     saved = json.loads((out / "rows" / "proposed.json").read_text())
+    spec = {"method": "proposed", "cfg": table1.Table1Config.smoke(), "seed": 3}
     assert saved["fingerprint"] == fingerprint(spec)
+
+
+def test_another_seed_or_config_is_another_run(tmp_path, monkeypatch):
+    """Saved seed-3 rows are reused for seed 3 only: another seed, or another config, recomputes
+    every row (a stub stands in for the computation)."""
+    calls = []
+
+    def compute(cfg, seed, method, progress=False):
+        calls.append((seed, method))
+        return {"method": method, "seed_used": seed}
+
+    monkeypatch.setattr(table1, "_row_compute", compute)
+    cfg = table1.Table1Config.smoke()
+    table1.run_rows(cfg, 3, tmp_path, progress=False, workers=1)
+    assert calls == [(3, m) for m in table1.METHODS]
+    calls.clear()
+    rows = table1.run_rows(cfg, 3, tmp_path, progress=False, workers=1)
+    assert calls == [] and [r["seed_used"] for r in rows] == [3, 3, 3]
+    rows = table1.run_rows(cfg, 4, tmp_path, progress=False, workers=1)
+    assert calls == [(4, m) for m in table1.METHODS] and all(r["seed_used"] == 4 for r in rows)
+    calls.clear()
+    table1.run_rows(dataclasses.replace(cfg, eval_epsilon=0.1), 4, tmp_path, progress=False, workers=1)
+    assert calls == [(4, m) for m in table1.METHODS]
+
+
+@pytest.fixture
+def stubbed_rows(monkeypatch):
+    """table1's row code with stubs for learning, building and scoring: the policies scored."""
+    seen = []
+
+    def evaluate(scene, params, starts, policy):
+        seen.append(policy)
+        return {"success_rate": 0.0}
+
+    built = SimpleNamespace(policy=SimpleNamespace(compact=lambda: "method 1 policy"))
+    monkeypatch.setattr(table1.ev, "evaluate", evaluate)
+    monkeypatch.setattr(table1.ev, "make_starts", lambda scene, params, n, seed: jnp.zeros((n, 1)))
+    monkeypatch.setattr(table1.M, "build", lambda *a, **k: built)
+    monkeypatch.setattr(table1.M, "summary", lambda *a, **k: {"num_states": 1, "search_ticks": 1})
+    monkeypatch.setattr(table1.QL, "train", lambda scene, params, cls, n, policy_of, *a, **k:
+                        (jnp.zeros((n, 8)), {"search_ticks": 1}))
+    return seen
+
+
+def test_eval_epsilon_reaches_every_rows_evaluation(stubbed_rows):
+    """Table1Config.eval_epsilon is the policy every row is scored with."""
+    for eps in (0.0, 0.25):
+        cfg = dataclasses.replace(table1.Table1Config.smoke(trials=4), eval_epsilon=eps)
+        for method in table1.METHODS:
+            stubbed_rows.clear()
+            table1._row_compute(cfg, 0, method)
+            (policy,) = stubbed_rows
+            if eps:
+                assert isinstance(policy, EpsilonPolicy) and float(policy.epsilon) == eps, method
+            else:
+                assert not isinstance(policy, EpsilonPolicy), method
+
+
+def test_the_baseline_row_counts_the_grids_states(stubbed_rows):
+    row = table1._row_compute(table1.Table1Config.smoke(trials=4), 0, "previous_work")
+    assert (row["num_states"], row["num_states_with_lost"]) == grid_state_counts() == (243, 319)
 
 
 @pytest.mark.slow
