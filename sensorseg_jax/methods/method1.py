@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sensorseg_jax.learning.policy import Policy
+from sensorseg_jax.learning import qlearning as QL
+from sensorseg_jax.learning.policy import Policy, fresh_hold, hold_until_state_changes
 from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.pytree import pytree_dataclass, static
@@ -50,6 +51,15 @@ class Method1Config:
     # How the built policy ends an action (`Method1Policy`; open reading, docs/readings.md).
     switch_on: str = static("lower_stage")
     lost_switch: bool = static(True)
+    # Variants beyond the paper (issue 22; the paper's rows keep these defaults):
+    # `boundary="precision"` shrinks each new ellipsoid from the concentration boundary
+    # m + 2 to the largest Mahalanobis radius inside which its primitive kept its promise
+    # for at least `min_precision` of the stage's starts (`precision_radius`);
+    # `overrun=True` ends a held action once it has run as long as the longest run
+    # among the successes that built its state (`Method1Policy`).
+    boundary: str = static("concentration")
+    min_precision: float = 0.5
+    overrun: bool = static(False)
 
     def validate(self) -> "Method1Config":
         for name in ("rollouts_per_stage", "max_stages", "coverage_samples", "min_points", "lost_rollouts",
@@ -57,6 +67,10 @@ class Method1Config:
             check_batch_size(name, getattr(self, name))
         if self.switch_on not in SWITCH_RULES:
             raise ParamError(f"switch_on={self.switch_on!r} must be one of {SWITCH_RULES}")
+        if self.boundary not in BOUNDARY_RULES:
+            raise ParamError(f"boundary={self.boundary!r} must be one of {BOUNDARY_RULES}")
+        if isinstance(self.min_precision, float) and not 0 < self.min_precision <= 1:
+            raise ParamError(f"min_precision={self.min_precision} must be in (0, 1]")
         if self.explore_envs < 0:
             raise ParamError(f"explore_envs={self.explore_envs} must be >= 0")
         if self.explore_envs and self.action_ticks != 1:
@@ -78,6 +92,7 @@ class BuildState:
     stage_ticks: jnp.ndarray    # i32[max_stages] ticks simulated per stage
     stage_points: jnp.ndarray   # i32[max_stages, A] stored start vectors per primitive
     coverage: jnp.ndarray       # f32[max_stages] coverage after each stage
+    slot_ticks: jnp.ndarray     # i32[K] longest run among the successes that built each slot
     num_stages: jnp.ndarray     # i32 stages that added at least one state
     finished: jnp.ndarray       # bool
 
@@ -92,9 +107,11 @@ class HeldAction:
     primitive: jnp.ndarray  # i32
     ticks: jnp.ndarray      # i32 ticks it has been held
     code: jnp.ndarray       # i32 lost code seen on the previous tick
+    limit: jnp.ndarray      # i32 ticks after which it ends (the interval, or its state's longest run)
 
 
 SWITCH_RULES = ("lower_stage", "lower_or_leave", "stage_change", "state_change")
+BOUNDARY_RULES = ("concentration", "precision")
 
 
 @pytree_dataclass
@@ -128,12 +145,16 @@ class Method1Policy(Policy):
     actions: jnp.ndarray        # i32[K] primitive of each slot
     lost_actions: jnp.ndarray   # i32[3**k] primitive of each lost code
     action_ticks: jnp.ndarray   # i32 the construction interval
+    slot_ticks: jnp.ndarray = None  # i32[K] longest run among the successes that built each slot
+    lost_ticks: jnp.ndarray = None  # i32[3**k] longest successful run of each lost code's primitive
     switch_on: str = static("lower_stage")
     lost_switch: bool = static(True)
+    overrun: bool = static(False)
 
     def init(self, obs: Obs):
         return HeldAction(stage=jnp.int32(NO_STAGE), slot=jnp.int32(-1), primitive=jnp.int32(0),
-                          ticks=jnp.int32(self.action_ticks), code=lost_code(obs))
+                          ticks=jnp.int32(self.action_ticks), code=lost_code(obs),
+                          limit=jnp.int32(self.action_ticks))
 
     def compact(self) -> "Method1Policy":
         """The same policy over its active slots only (padded to a power of two), in their
@@ -144,7 +165,8 @@ class Method1Policy(Policy):
         if size >= self.ells.active.shape[0]:
             return self
         order = E.compact_order(self.ells, size)
-        return self.replace(ells=jax.tree.map(lambda a: a[order], self.ells), actions=self.actions[order])
+        return self.replace(ells=jax.tree.map(lambda a: a[order], self.ells), actions=self.actions[order],
+                            slot_ticks=None if self.slot_ticks is None else self.slot_ticks[order])
 
     def act(self, carry: HeldAction, obs: Obs, key):
         slot, inside = E.classify(self.ells, obs.x)
@@ -162,20 +184,42 @@ class Method1Policy(Policy):
             arrived = obs.observed & ((slot != carry.slot) | (carry.stage == NO_STAGE))
         if self.lost_switch:
             arrived = arrived | (~obs.observed & (code != carry.code))
-        decide = arrived | (carry.ticks >= self.action_ticks)
+        decide = arrived | (carry.ticks >= (carry.limit if self.overrun else self.action_ticks))
         chosen = jnp.where(obs.observed, self.actions[slot], self.lost_actions[code])
         primitive = jnp.where(decide, chosen, carry.primitive).astype(jnp.int32)
+        limit = jnp.maximum(jnp.where(obs.observed, self.slot_ticks[slot], self.lost_ticks[code]), 1) \
+            if self.overrun else jnp.asarray(self.action_ticks, jnp.int32)
         # A decision outside every state (nearest state's action, or a lost code's) promises no
         # stage: the first state entered then ends it.
         held = HeldAction(stage=jnp.where(decide, jnp.where(obs.observed & inside, stage, NO_STAGE), carry.stage),
                           slot=jnp.where(decide, slot, carry.slot),
-                          primitive=primitive, ticks=jnp.where(decide, 1, carry.ticks + 1), code=code)
+                          primitive=primitive, ticks=jnp.where(decide, 1, carry.ticks + 1), code=code,
+                          limit=jnp.where(decide, limit, carry.limit).astype(jnp.int32))
         return primitive, held
 
     def state_of(self, obs: Obs):
         """State index: a slot for observed vectors, K + lost code otherwise."""
         slot, _ = E.classify(self.ells, obs.x)
         return jnp.where(obs.observed, slot, self.ells.active.shape[0] + lost_code(obs))
+
+    def decision_states(self) -> list[int]:
+        """The states a decision can be taken in (host-side): the active slots, then K + each
+        lost code (code 0, everything in view, is not a lost view)."""
+        K = self.ells.active.shape[0]
+        return [int(j) for j in np.flatnonzero(np.asarray(self.ells.active))] + \
+            list(range(K + 1, K + self.lost_actions.shape[0]))
+
+    def action_of(self, state) -> int:
+        """The primitive chosen in `state` (a `state_of` index; host-side)."""
+        K = self.ells.active.shape[0]
+        return int(self.actions[state] if state < K else self.lost_actions[state - K])
+
+    def with_action(self, state, primitive) -> "Method1Policy":
+        """The same policy with `state`'s primitive set to `primitive` (jittable, both traced)."""
+        K = self.ells.active.shape[0]
+        actions = jnp.where(jnp.arange(K) == state, primitive, self.actions)
+        lost = jnp.where(jnp.arange(self.lost_actions.shape[0]) == state - K, primitive, self.lost_actions)
+        return self.replace(actions=actions.astype(jnp.int32), lost_actions=lost.astype(jnp.int32))
 
 
 def in_zone(obs: Obs, ells: E.Ellipsoids):
@@ -197,6 +241,7 @@ def init_build(scene: Scene, config: Method1Config) -> BuildState:
         stage_ticks=jnp.zeros(config.max_stages, jnp.int32),
         stage_points=jnp.zeros((config.max_stages, scene.num_primitives), jnp.int32),
         coverage=jnp.zeros(config.max_stages, jnp.float32),
+        slot_ticks=jnp.zeros(slots, jnp.int32),
         num_stages=jnp.int32(0), finished=jnp.bool_(False))
 
 
@@ -205,10 +250,43 @@ def coverage_sample(scene: Scene, params, config: Method1Config, key):
     return scene.reset_batch(key, params, config.coverage_samples).obs.x
 
 
-def _add_stage(bs: BuildState, config: Method1Config, scale, x, prims, success, dest, ticks, cover_x):
+def precision_radius(delta, tried, success, boundary, min_precision, min_points):
+    """The largest Mahalanobis radius r <= `boundary` such that, of the tried starts with
+    delta <= r, at least `min_precision` succeeded and at least `min_points` did; 0 if none.
+
+    delta f32[N] (inf for starts of other primitives), tried / success bool[N]."""
+    d = jnp.where(tried, delta, jnp.inf)
+    order = jnp.argsort(d)
+    d, hit = d[order], success[order] & tried[order]
+    wins = jnp.cumsum(hit.astype(jnp.float32))
+    runs = jnp.arange(1, d.shape[0] + 1, dtype=jnp.float32)
+    good = (d <= boundary) & (wins >= min_points) & (wins >= min_precision * runs)
+    return jnp.max(jnp.where(good, d, 0.0))
+
+
+def _shrink(mean, cov, whiten, ok, x, prims, tried, success, config: Method1Config):
+    """`boundary="precision"`: scale each fitted ellipsoid to its `precision_radius` (the
+    ellipsoid keeps its centre and shape; Delta <= m + 2 then tests the smaller radius)."""
+    m = x.shape[-1]
+    bound = m + 2.0
+
+    def one(a, mu, w):
+        delta = jnp.sum(((x - mu) @ w.T) ** 2, axis=-1)   # Delta = |W (x - mu)|^2, as E.mahalanobis
+        return precision_radius(delta, tried & (prims == a), success, bound, config.min_precision,
+                                config.min_points)
+
+    r = jax.vmap(one)(jnp.arange(mean.shape[0]), mean, whiten)
+    factor = jnp.where(r > 0, r / bound, 1.0)
+    return (mean, cov * factor[:, None, None], whiten / jnp.sqrt(factor)[:, None, None], ok & (r > 0))
+
+
+def _add_stage(bs: BuildState, config: Method1Config, scale, x, prims, success, dest, ticks, cover_x,
+               run_ticks=None, tried=None):
     """Fit one ellipsoid per primitive to the successful start vectors; update everything.
 
     `dest`: the slot each success arrived in (the slot count stands for the goal).
+    `run_ticks`: i32[N] ticks each run took (for the slots' longest runs); `tried`: bool[N]
+    the starts that were run (the precision boundary's denominator).
     """
     A = bs.stage_points.shape[1]
     k = jnp.minimum(bs.num_stages, config.max_stages - 1)
@@ -217,6 +295,8 @@ def _add_stage(bs: BuildState, config: Method1Config, scale, x, prims, success, 
         return E.fit(x, success & (prims == a), scale, config.ridge, config.min_points)
 
     mean, cov, whiten, ok = jax.vmap(fit_action)(jnp.arange(A))
+    if config.boundary == "precision":
+        mean, cov, whiten, ok = _shrink(mean, cov, whiten, ok, x, prims, tried, success, config)
     base = k * A
     new = E.Ellipsoids(
         mean=jax.lax.dynamic_update_slice(bs.ells.mean, mean, (base, 0)),
@@ -224,6 +304,9 @@ def _add_stage(bs: BuildState, config: Method1Config, scale, x, prims, success, 
         whiten=jax.lax.dynamic_update_slice(bs.ells.whiten, whiten, (base, 0, 0)),
         active=jax.lax.dynamic_update_slice(bs.ells.active, ok, (base,)),
         rank=bs.ells.rank)
+    run_ticks = jnp.ones_like(prims) if run_ticks is None else run_ticks
+    longest = jax.vmap(lambda a: jnp.max(jnp.where(success & (prims == a), run_ticks, 0)))(jnp.arange(A))
+    slot_ticks = jax.lax.dynamic_update_slice(bs.slot_ticks, longest.astype(jnp.int32), (base,))
     added = jnp.any(ok)
     # Transition graph: where the successes of each new state arrived.
     counted = success & ok[prims]
@@ -238,6 +321,7 @@ def _add_stage(bs: BuildState, config: Method1Config, scale, x, prims, success, 
         stage_ticks=bs.stage_ticks.at[k].set(jnp.where(record, ticks, bs.stage_ticks[k])),
         stage_points=bs.stage_points.at[k].set(jnp.where(record, points, bs.stage_points[k])),
         coverage=bs.coverage.at[k].set(jnp.where(record & added, cover, bs.coverage[k])),
+        slot_ticks=jnp.where(added, slot_ticks, bs.slot_ticks),
         num_stages=bs.num_stages + (record & added).astype(jnp.int32),
         finished=bs.finished | ~added | (cover >= config.coverage_threshold)
         | (bs.num_stages + 1 >= config.max_stages))
@@ -264,7 +348,9 @@ def make_stage(scene: Scene, params, config: Method1Config):
         success = res.success & keep & res.start_obs.observed & ~bs.finished
         end_local, _ = E.classify_batch(zone, res.final.obs.x)
         dest = jnp.where(res.outcome == REACHED, order[end_local], bs.ells.active.shape[0])
-        return _add_stage(bs, config, scale, res.start_obs.x, prims, success, dest, jnp.sum(res.ticks), cover_x)
+        tried = keep & res.start_obs.observed & ~bs.finished
+        return _add_stage(bs, config, scale, res.start_obs.x, prims, success, dest, jnp.sum(res.ticks), cover_x,
+                          run_ticks=res.ticks, tried=tried)
 
     return stage
 
@@ -312,7 +398,8 @@ def make_transition_stage(scene: Scene, params, config: Method1Config):
         slots = bs.ells.active.shape[0]
         success = data.valid & ~data.start_in & (data.goal | (data.next_slot >= 0)) & ~bs.finished
         dest = jnp.where(data.goal, slots, data.next_slot)
-        out = _add_stage(bs, config, scale, data.x, data.prim, success, dest, jnp.int32(0), cover_x)
+        out = _add_stage(bs, config, scale, data.x, data.prim, success, dest, jnp.int32(0), cover_x,
+                         tried=data.valid & ~data.start_in & ~bs.finished)
         base, new = _added_states(bs, out, config, A)
         local, inside = E.classify_batch(new, data.x_next)
         fresh = (data.next_slot < 0) & inside & data.next_observed
@@ -415,7 +502,8 @@ def make_log_stage(scene: Scene, config: Method1Config):
         prims = jnp.broadcast_to(log.prim[:, None], owner.shape)
         flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
         out = _add_stage(bs, config, scale, flat(log.x), flat(prims), flat(success),
-                         flat(jnp.where(dest < 0, slots, dest)), jnp.int32(0), cover_x)
+                         flat(jnp.where(dest < 0, slots, dest)), jnp.int32(0), cover_x,
+                         run_ticks=flat(jnp.minimum(dist, config.action_ticks)), tried=flat(start & ~bs.finished))
         base, new = _added_states(bs, out, config, A)
         local, inside = E.classify_batch(new, flat(log.x))
         fresh = (owner < 0) & (inside & flat(log.observed & log.running)).reshape(owner.shape)
@@ -429,10 +517,11 @@ def log_lost_actions(scene: Scene, config: Method1Config, log: MotionLog, owner)
     dist, _ = first_arrival(log, owner)
     tried = log.running & ~log.observed
     prims = jnp.broadcast_to(log.prim[:, None], owner.shape)
-    actions, wins, tries = lost_choice(log.code.ravel(), prims.ravel(), tried.ravel(),
-                                       (dist <= config.action_ticks).ravel(),
-                                       num_lost_codes(scene.num_objects), scene.num_primitives)
-    return actions, wins, tries, jnp.int32(0)
+    actions, wins, tries, longest = lost_choice(log.code.ravel(), prims.ravel(), tried.ravel(),
+                                                (dist <= config.action_ticks).ravel(),
+                                                num_lost_codes(scene.num_objects), scene.num_primitives,
+                                                jnp.minimum(dist, config.action_ticks).ravel())
+    return actions, wins, tries, jnp.int32(0), longest
 
 
 def build_from_log(scene: Scene, config: Method1Config, log: MotionLog, progress: bool = True) -> Method1Result:
@@ -479,15 +568,16 @@ def make_lost_actions(scene: Scene, params, config: Method1Config):
                                            stop_fn=in_zone, stop_args=ells, observed=False,
                                            start_filter=is_observed)
         code = jax.vmap(lost_code)(res.start_obs)
-        actions, wins, tries = lost_choice(code, prims, keep, res.success, codes, A)
-        return actions, wins, tries, jnp.sum(res.ticks)
+        actions, wins, tries, longest = lost_choice(code, prims, keep, res.success, codes, A, res.ticks)
+        return actions, wins, tries, jnp.sum(res.ticks), longest
 
     return lost
 
 
-def lost_choice(code, prims, tried, success, num_codes: int, num_primitives: int):
+def lost_choice(code, prims, tried, success, num_codes: int, num_primitives: int, run_ticks=None):
     """Per lost code, the primitive with the best success rate (the best overall where a code
-    never succeeded). Returns (actions i32[codes], wins, tries i32[codes, A])."""
+    never succeeded). Returns (actions i32[codes], wins, tries i32[codes, A], longest i32[codes]:
+    the longest successful run of the chosen primitive, 0 where none; `run_ticks` i32[N])."""
     A = num_primitives
     idx = code * A + prims
     tries = jax.ops.segment_sum(tried.astype(jnp.int32), idx, num_codes * A).reshape(num_codes, A)
@@ -495,7 +585,10 @@ def lost_choice(code, prims, tried, success, num_codes: int, num_primitives: int
     rate = wins / jnp.maximum(tries, 1)
     overall = jnp.argmax(jnp.sum(wins, 0) / jnp.maximum(jnp.sum(tries, 0), 1))
     actions = jnp.where(jnp.sum(wins, 1) > 0, jnp.argmax(rate, 1), overall).astype(jnp.int32)
-    return actions, wins, tries
+    ticks = jnp.ones_like(code) if run_ticks is None else run_ticks
+    longest = jax.ops.segment_max(jnp.where(tried & success, ticks, 0), idx, num_codes * A).reshape(num_codes, A)
+    longest = jnp.maximum(longest, 0)[jnp.arange(num_codes), actions].astype(jnp.int32)
+    return actions, wins, tries, longest
 
 
 @pytree_dataclass
@@ -510,10 +603,11 @@ class Method1Result:
 
 def _finish(scene, config, bs: BuildState, lost_out, explore_ticks=0) -> Method1Result:
     _, _, slot_action = _slot_layout(config, scene.num_primitives)
-    lost_actions, wins, tries, lticks = lost_out
+    lost_actions, wins, tries, lticks, longest = lost_out
     policy = Method1Policy(ells=bs.ells, actions=jnp.asarray(slot_action, jnp.int32), lost_actions=lost_actions,
                            action_ticks=jnp.asarray(config.action_ticks, jnp.int32),
-                           switch_on=config.switch_on, lost_switch=config.lost_switch)
+                           slot_ticks=bs.slot_ticks, lost_ticks=longest,
+                           switch_on=config.switch_on, lost_switch=config.lost_switch, overrun=config.overrun)
     return Method1Result(build=bs, policy=policy, lost_wins=wins, lost_tries=tries, lost_ticks=lticks,
                          explore_ticks=jnp.asarray(explore_ticks, jnp.int32))
 
@@ -546,6 +640,35 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
     bar.close()
     lost_out = jax.jit(make_lost_actions(scene, params, config))(E.compact(bs.ells, E.compact_size(bs.ells)), k_lost)
     return _finish(scene, config, bs, lost_out, explore_ticks)
+
+
+@pytree_dataclass
+class Method1QPolicy(Policy):
+    """Method 1's states with a learned map: greedy on Q over `states.state_of` (the slots and
+    the lost codes), each primitive held until that state changes, as the baseline's learner
+    holds its own (`learning.qlearning`). The paper's "state transition graph" is what Q
+    learns here; the construction only gives the states."""
+
+    states: Method1Policy
+    q: jnp.ndarray  # f32[K + 3**k, A]
+
+    def init(self, obs: Obs):
+        return fresh_hold()
+
+    def act(self, carry, obs: Obs, key):
+        return hold_until_state_changes(carry, self.states.state_of(obs), lambda s: jnp.argmax(self.q[s]))
+
+
+def learn_actions(scene: Scene, params, states: Method1Policy, config: QL.QConfig, key, validate,
+                  progress: bool = True):
+    """Q-learn the map from method 1's states to primitives (Table 1's tabular learner).
+
+    `states`: a built (compact) policy whose `state_of` gives the states; `validate(policy)`
+    scores a greedy policy on held-out starts. Returns (Method1QPolicy, the learner's log)."""
+    num_states = states.ells.active.shape[0] + num_lost_codes(scene.num_objects)
+    q, log = QL.train(scene, params, states.state_of, num_states, lambda q: Method1QPolicy(states=states, q=q),
+                      config, key, validate, progress)
+    return Method1QPolicy(states=states, q=q), log
 
 
 def make_build(scene: Scene, params, config: Method1Config):
@@ -601,5 +724,7 @@ def summary(scene: Scene, config: Method1Config, result: Method1Result) -> dict[
         "lost_search_ticks": lost_ticks,
         "stored_vectors_per_stage": np.asarray(bs.stage_points)[:n_stages].tolist(),
         "lost_actions": [scene.primitive_names[a] for a in np.asarray(result.policy.lost_actions)],
+        "slot_run_ticks": np.asarray(bs.slot_ticks).tolist(),
+        "lost_run_ticks": np.asarray(result.policy.lost_ticks).tolist(),
         "states": states,
     }

@@ -1,0 +1,66 @@
+"""Choose each state's primitive by trial: coordinate ascent over a policy's action table.
+
+A state space built by method 1 comes with a map (each ellipsoid's own primitive, each
+lost code's most successful one). Here the map is searched instead, keeping the states
+and the policy's own decision rule: for one state at a time, every primitive is tried in
+that state on the same `trials` fresh starts (all candidates in one batched, jitted run),
+and the state keeps the primitive that scored the most goals (its current one on a tie).
+Sweeps repeat this over every state. The search is robot time: every tick of every
+candidate trial counts (`ticks`). A memoryless map over aliased states is a POMDP policy,
+for which a value learner can oscillate (docs/results.md); scoring whole trials cannot.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sensorseg_jax.learning import evaluation as ev
+from sensorseg_jax.scenes.base import GOAL, Scene
+
+
+def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: int):
+    """(starts, policy, state) -> (goals i32[A], ticks i32[A]) of `policy` with `state` set to each a."""
+    run = ev._run_trials_fn(scene, params, False)
+
+    def score(starts, policy, state):
+        def one(a):
+            final = run(starts, set_action(policy, state, a), jax.random.PRNGKey(0))
+            return jnp.sum(final.event == GOAL), jnp.sum(final.t)
+        return jax.vmap(one)(jnp.arange(num_primitives))
+
+    return jax.jit(score)
+
+
+def search_actions(scene: Scene, params, policy, set_action: Callable, get_action: Callable, states,
+                   key, trials: int = 384, sweeps: int = 1, progress: bool = True):
+    """Coordinate ascent over `states` (ints); returns (policy, log).
+
+    `set_action(policy, state, a)` gives the policy with state's primitive set to a (jittable,
+    state and a traced); `get_action(policy, state)` reads it. The log holds the search ticks,
+    the goals of the current map before each state was tried, and every change made."""
+    from tqdm.auto import tqdm
+
+    score = _candidates_fn(scene, params, set_action, scene.num_primitives)
+    starts = scene.reset_batch(key, params, trials)
+    ticks, changes, curve = 0, [], []
+    bar = tqdm(total=sweeps * len(states), desc="method 1: actions by trial", unit="state",
+               disable=not progress, leave=False)
+    for sweep in range(sweeps):
+        for s in states:
+            goals, used = (np.asarray(a) for a in score(starts, policy, jnp.int32(s)))
+            ticks += int(used.sum())
+            current = int(get_action(policy, s))
+            best = int(np.argmax(goals))
+            curve.append(int(goals[current]))
+            if goals[best] > goals[current]:
+                policy = set_action(policy, jnp.int32(s), jnp.int32(best))
+                changes.append({"sweep": sweep, "state": int(s), "from": current, "to": best,
+                                "goals": [int(goals[current]), int(goals[best])]})
+            bar.update(1)
+            bar.set_postfix(goals=int(goals.max()), of=trials)
+    bar.close()
+    return policy, {"search_ticks": ticks, "trials": trials, "sweeps": sweeps, "changes": changes,
+                    "goals_before_each_state": curve}
