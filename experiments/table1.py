@@ -6,6 +6,9 @@ Rows (all evaluated on the same `--trials` starts drawn from `--seed`):
   previous_work  the 3^5 hand-designed grid + Q-learning (Asada et al. 1995a)
   proposed       method 1, actions repeated until the target zone (up to action_ticks)
   fixed_length   method 1 with a fixed action length of one 33 ms tick
+  proposed_plus  beyond the paper: the proposed row's own states, each state's primitive
+                 chosen by trial (`methods.action_search`); its search ticks count the
+                 construction and every tick of the search
 Each finished row is saved under DIR/rows/ at once; a rerun with the same settings
 reuses it (so a killed run resumes), `--fresh` recomputes everything. The rows run side by
 side, one process per core with one XLA thread each (`--workers`, default one per core);
@@ -29,6 +32,7 @@ from sensorseg_jax._xla import enable_compilation_cache, one_core_pool, worker_c
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.learning.policy import EpsilonPolicy
+from sensorseg_jax.methods import action_search as AS
 from sensorseg_jax.methods import grid as G
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.params import ParamError, widened
@@ -45,8 +49,9 @@ PAPER = {
     "fixed_length": {"num_states": 121, "search_ticks": 250_000_000, "success_rate": None,
                      "note": "about half of 243 states and of 500M ticks; success not better than 77.4 %"},
 }
-METHODS = ("previous_work", "proposed", "fixed_length")
-LONGEST_FIRST = ("previous_work", "fixed_length", "proposed")
+METHODS = ("previous_work", "proposed", "fixed_length", "proposed_plus")
+PAPER_METHODS = METHODS[:3]   # the paper's rows; the others go beyond it
+LONGEST_FIRST = ("previous_work", "fixed_length", "proposed_plus", "proposed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +105,8 @@ class Table1Config:
     # tick from the goal: 0 goals in 2.1M one-tick rollouts from resets).
     fixed_length: M.Method1Config = M.Method1Config(action_ticks=1, max_stages=30, explore_envs=16384)
     previous_work: QL.QConfig = QL.QConfig()
+    # Beyond the paper: the proposed row's states with their primitives chosen by trial.
+    proposed_plus: AS.SearchConfig = AS.SearchConfig()
 
     @staticmethod
     def smoke(scene: str = "paper", trials: int = 200) -> "Table1Config":
@@ -108,7 +115,8 @@ class Table1Config:
             scene=scene, trials=trials, val_trials=100, proposed=m1,
             fixed_length=dataclasses.replace(m1, action_ticks=1, explore_envs=512, explore_ticks=50),
             previous_work=QL.QConfig(num_envs=256, chunk_ticks=50, pool_size=512, budget_ticks=256 * 50 * 2,
-                                     eval_every_ticks=256 * 50))
+                                     eval_every_ticks=256 * 50),
+            proposed_plus=AS.SearchConfig(trials=32))
 
 
 def starts_digest(starts) -> str:
@@ -147,6 +155,27 @@ def run_method1(scene, params, m1cfg: M.Method1Config, key, starts, progress, ev
             "construction": {k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")}}
 
 
+def run_proposed_plus(scene, params, cfg: Table1Config, key, starts, progress):
+    """The proposed row's construction (same config and key: the same states), then each
+    state's primitive chosen by trial on starts drawn from `key` (not the evaluation's)."""
+    with TM.phase("construction"):
+        built = M.build(scene, params, cfg.proposed, key, progress)
+        summary = M.summary(scene, cfg.proposed, built)
+    with TM.phase("action_search"):
+        policy = built.policy.compact()
+        policy, log = AS.search_actions(scene, params, policy, lambda p, s, a: p.with_action(s, a),
+                                        lambda p, s: p.action_of(s), policy.decision_states(),
+                                        jax.random.fold_in(key, 0xAC7), cfg.proposed_plus, progress)
+        names = scene.primitive_names
+        log["changes"] = [{**c, "from": names[c["from"]], "to": names[c["to"]]} for c in log["changes"]]
+    with TM.phase("evaluation"):
+        result = ev.evaluate(scene, params, starts, with_epsilon(scene, policy, cfg.eval_epsilon))
+    return {"num_states": summary["num_states"], "search_ticks": summary["search_ticks"] + log["search_ticks"],
+            **result, "construction": {k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")},
+            "construction_ticks": summary["search_ticks"], "action_search": log,
+            "lost_actions_searched": [names[a] for a in np.asarray(policy.lost_actions)]}
+
+
 def _row_compute(cfg: Table1Config, seed: int, method: str, progress: bool = False):
     """One row from scratch (the starts are redrawn from `seed`: the same in every process)."""
     scene = make_scene(cfg.scene)
@@ -158,6 +187,9 @@ def _row_compute(cfg: Table1Config, seed: int, method: str, progress: bool = Fal
         if method == "previous_work":
             val_starts = cfg.world.starts(scene, cfg.val_trials, seed + 1_000_003)
             row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
+        elif method == "proposed_plus":   # the proposed row's key: its states are that row's
+            key = jax.random.fold_in(jax.random.PRNGKey(seed), METHODS.index("proposed"))
+            row = run_proposed_plus(scene, params, cfg, key, starts, progress)
         else:
             row = run_method1(scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon)
     return {"method": method, **row, "wall_seconds": time.perf_counter() - t0,
@@ -212,9 +244,11 @@ def markdown(rows, meta: str) -> str:
     lines = ["| system | states (ours / paper) | search ticks (ours / paper) | success % (ours, 95% CI / paper) |",
              "|---|---|---|---|"]
     for r in rows:
-        p = PAPER[r["method"]]
+        p = PAPER.get(r["method"], {"success_rate": None})
         paper_rate = "—" if p["success_rate"] is None else f"{100 * p['success_rate']:.1f}"
-        if r["method"] == "fixed_length":
+        if r["method"] not in PAPER:   # beyond the paper
+            paper_states, paper_ticks = "—", "—"
+        elif r["method"] == "fixed_length":
             paper_states, paper_ticks, paper_rate = "≈121 (about half)", "≈250M (about half)", "≤ 77.4"
         else:
             paper_states, paper_ticks = str(p["num_states"]), f"{p['search_ticks'] / 1e6:.0f}M"

@@ -18,7 +18,25 @@ import jax.numpy as jnp
 import numpy as np
 
 from sensorseg_jax.learning import evaluation as ev
+from sensorseg_jax.params import ParamError, check_batch_size
+from sensorseg_jax.pytree import pytree_dataclass, static
 from sensorseg_jax.scenes.base import GOAL, Scene
+
+
+@pytree_dataclass
+class SearchConfig:
+    """How a map is searched: `sweeps` passes over the states, each candidate primitive
+    scored on the same `trials` fresh starts (drawn from the row's own key, never the
+    evaluation starts)."""
+
+    trials: int = static(384)
+    sweeps: int = static(1)
+
+    def validate(self) -> "SearchConfig":
+        check_batch_size("trials", self.trials)
+        if self.sweeps < 1:
+            raise ParamError(f"sweeps={self.sweeps} must be >= 1")
+        return self
 
 
 def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: int):
@@ -35,7 +53,7 @@ def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: i
 
 
 def search_actions(scene: Scene, params, policy, set_action: Callable, get_action: Callable, states,
-                   key, trials: int = 384, sweeps: int = 1, progress: bool = True):
+                   key, config: SearchConfig = SearchConfig(), progress: bool = True):
     """Coordinate ascent over `states` (ints); returns (policy, log).
 
     `set_action(policy, state, a)` gives the policy with state's primitive set to a (jittable,
@@ -43,6 +61,7 @@ def search_actions(scene: Scene, params, policy, set_action: Callable, get_actio
     the goals of the current map before each state was tried, and every change made."""
     from tqdm.auto import tqdm
 
+    trials, sweeps = config.validate().trials, config.sweeps
     score = _candidates_fn(scene, params, set_action, scene.num_primitives)
     starts = scene.reset_batch(key, params, trials)
     ticks, changes, curve = 0, [], []

@@ -1,0 +1,157 @@
+"""Method 1's variants beyond the paper (issue 22), each on a hand-made case.
+
+- `precision_radius` / boundary="precision": the largest radius whose starts kept the promise
+  often enough (mutation caught: the radius taken where precision first drops, or m + 2 kept);
+- `overrun`: a held action ends after its state's longest built run (mutation: the limit
+  ignored, i.e. the interval kept);
+- `with_action` / `action_of` / `decision_states`: the map a search edits (mutation: a lost
+  code's index off by one);
+- `search_actions`: never lowers the goals on its own starts, and finds the one primitive
+  that scores (mutation: keeping the worse primitive on a strict gain);
+- `Method1QPolicy`: greedy on Q over `state_of`, held until the state changes.
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sensorseg_jax.learning import evaluation as ev
+from sensorseg_jax.methods import action_search as AS
+from sensorseg_jax.methods import ellipsoids as E
+from sensorseg_jax.methods import method1 as M
+from sensorseg_jax.params import GridParams, ParamError
+from sensorseg_jax.scenes import make_scene
+from sensorseg_jax.sensing.obs import Obs
+
+
+def _discs(centres, radius):
+    """Circles of `radius` as concentration ellipsoids in 2-D: Delta <= 4 at |x - c| <= radius."""
+    m = 2
+    cov = np.eye(m) * radius ** 2 / (m + 2)
+    whiten = np.linalg.inv(np.linalg.cholesky(cov))
+    k = len(centres)
+    return E.Ellipsoids(mean=jnp.asarray(centres, jnp.float32), cov=jnp.asarray(np.stack([cov] * k), jnp.float32),
+                        whiten=jnp.asarray(np.stack([whiten] * k), jnp.float32), active=jnp.ones(k, bool),
+                        rank=jnp.arange(1, k + 1, dtype=jnp.int32))
+
+
+def _policy(slot_ticks=(3, 50), overrun=True):
+    return M.Method1Policy(ells=_discs([[0.0, 0.0], [5.0, 0.0]], 1.0), actions=jnp.array([0, 1], jnp.int32),
+                           lost_actions=jnp.array([2, 3, 1], jnp.int32), action_ticks=jnp.int32(100),
+                           slot_ticks=jnp.asarray(slot_ticks, jnp.int32), lost_ticks=jnp.array([0, 2, 2], jnp.int32),
+                           overrun=overrun)
+
+
+def _seen(x):
+    return Obs(x=jnp.asarray(x, jnp.float32), visible=jnp.array([True]), side=jnp.array([1], jnp.int32))
+
+
+def test_precision_radius_is_the_largest_radius_that_keeps_the_promise():
+    # Sorted by delta: S S F S F F S F (S = the primitive reached its target). Running precision:
+    # 1, 1, .67, .75, .6, .5, .57, .5. With min_precision 0.6 the largest radius is delta = 5
+    # (3 of 5), not 3 where the precision first drops below 1, and not the boundary.
+    delta = jnp.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0])
+    success = jnp.array([1, 1, 0, 1, 0, 0, 1, 0], bool)
+    tried = jnp.ones(8, bool)
+    r = M.precision_radius(delta, tried, success, boundary=7.5, min_precision=0.6, min_points=1)
+    assert float(r) == 5.0
+    # the boundary caps it; too few successes give no radius; untried starts do not count
+    assert float(M.precision_radius(delta, tried, success, 4.5, 0.5, 1)) == 4.0
+    assert float(M.precision_radius(delta, tried, success, 7.5, 0.6, 4)) == 0.0
+    skip_failures = tried & success
+    assert float(M.precision_radius(delta, skip_failures, success, 7.5, 0.99, 1)) == 7.0
+
+
+def test_precision_boundary_shrinks_the_ellipsoid_about_its_centre():
+    """A stage whose successes fill the disc |x| <= 2 but only the inner |x| <= 1 keeps the promise
+    for most starts: the precision state is the inner disc (same centre, 1/4 of the area)."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-2, 2, size=(20000, 2))
+    x = x[np.linalg.norm(x, axis=1) <= 2].astype(np.float32)
+    inner = np.linalg.norm(x, axis=1) <= 1
+    success = inner | (rng.uniform(size=len(x)) < 0.2)      # 100 % inside r = 1, 20 % outside
+    cfg = M.Method1Config(boundary="precision", min_precision=0.8, min_points=20)
+    prims = np.zeros(len(x), np.int32)
+    mean, cov, whiten, ok = jax.vmap(lambda a: E.fit(jnp.asarray(x), jnp.asarray(success), jnp.ones(2), 0.0, 20))(
+        jnp.arange(1))
+    mean2, cov2, whiten2, ok2 = M._shrink(mean, cov, whiten, ok, jnp.asarray(x), jnp.asarray(prims),
+                                         jnp.ones(len(x), bool), jnp.asarray(success), cfg)
+    assert bool(ok2[0]) and np.allclose(mean2, mean)
+    ell = E.Ellipsoids(mean=mean2, cov=cov2, whiten=whiten2, active=ok2, rank=jnp.ones(1, jnp.int32))
+    inside = np.asarray(E.inside_any_batch(ell, jnp.asarray(x)))
+    assert np.mean(np.asarray(success)[inside]) >= 0.8                 # what the rule promises
+    assert 0.8 < inside.sum() / inner.sum() < 1.45                     # about the inner disc
+    assert np.allclose(np.asarray(cov2[0]) @ np.asarray(whiten2[0]).T @ np.asarray(whiten2[0]), np.eye(2), atol=1e-4)
+    with pytest.raises(ParamError, match="boundary='tight'"):
+        M.Method1Config(boundary="tight").validate()
+    with pytest.raises(ParamError, match="min_precision=1.5"):
+        M.Method1Config(min_precision=1.5).validate()
+
+
+def _hold(policy, obs, ticks):
+    carry = policy.init(obs)
+    decisions = []
+    for _ in range(ticks):
+        _, carry = policy.act(carry, obs, None)
+        decisions.append(int(carry.ticks) == 1)
+    return decisions
+
+
+def test_overrun_ends_an_action_after_its_states_longest_built_run():
+    # Slot 1 (stage 2, built runs up to 50 ticks) held at x = (5, 0), where no lower stage is entered:
+    # the paper's rule holds it for the interval (100); overrun re-decides every 50 ticks.
+    x = [5.0, 0.0]
+    with_overrun = _hold(_policy(slot_ticks=(3, 50)), _seen(x), 120)
+    without = _hold(_policy(slot_ticks=(3, 50), overrun=False), _seen(x), 120)
+    assert [i for i, d in enumerate(with_overrun) if d] == [0, 50, 100]
+    assert [i for i, d in enumerate(without) if d] == [0, 100]
+    # the limit is the state's own: slot 0 (3 ticks) re-decides every 3
+    assert [i for i, d in enumerate(_hold(_policy(), _seen([0.0, 0.0]), 10)) if d] == [0, 3, 6, 9]
+
+
+def test_the_map_a_search_edits():
+    pol = _policy()
+    K = 2
+    assert pol.decision_states() == [0, 1, K + 1, K + 2]
+    assert [pol.action_of(s) for s in pol.decision_states()] == [0, 1, 3, 1]
+    edited = jax.jit(lambda p, s, a: p.with_action(s, a))(pol, jnp.int32(K + 1), jnp.int32(7))
+    assert np.asarray(edited.lost_actions).tolist() == [2, 7, 1] and np.asarray(edited.actions).tolist() == [0, 1]
+    edited = edited.with_action(1, 5)
+    assert np.asarray(edited.actions).tolist() == [0, 5] and edited.action_of(K + 1) == 7
+
+
+GRID = make_scene("gridworld")
+GRID_PARAMS = GridParams()
+
+
+def test_search_finds_the_primitive_that_scores_and_never_loses_goals():
+    """The toy world with one state covering everything: of the 4 primitives, the search must pick
+    the one whose repetition reaches the goal from most starts, and its goals never fall."""
+    ells = E.Ellipsoids(mean=jnp.zeros((1, 2)) + GRID_PARAMS.size / 2, cov=jnp.eye(2)[None] * 1e4,
+                        whiten=jnp.eye(2)[None] * 1e-2, active=jnp.ones(1, bool), rank=jnp.ones(1, jnp.int32))
+    pol = M.Method1Policy(ells=ells, actions=jnp.array([0], jnp.int32),
+                          lost_actions=jnp.zeros(3, jnp.int32), action_ticks=jnp.int32(1), switch_on="state_change")
+    cfg = AS.SearchConfig(trials=256, sweeps=2)
+    found, log = AS.search_actions(GRID, GRID_PARAMS, pol, lambda p, s, a: p.with_action(s, a),
+                                   lambda p, s: p.action_of(s), [0], jax.random.PRNGKey(3), cfg, progress=False)
+    starts = GRID.reset_batch(jax.random.PRNGKey(3), GRID_PARAMS, 256)
+    goals = [ev.summarize(ev.run_trials(GRID, GRID_PARAMS, starts, pol.with_action(0, a)))["successes"]
+             for a in range(GRID.num_primitives)]
+    assert found.action_of(0) == int(np.argmax(goals))
+    assert log["goals_before_each_state"] == sorted(log["goals_before_each_state"])
+    assert log["goals_before_each_state"][-1] == max(goals)
+    assert log["search_ticks"] > 0 and all(c["goals"][1] > c["goals"][0] for c in log["changes"])
+    with pytest.raises(ParamError, match="sweeps=0"):
+        AS.SearchConfig(sweeps=0).validate()
+
+
+def test_q_policy_is_greedy_on_its_state_and_holds_until_it_changes():
+    states = _policy()
+    q = jnp.zeros((2 + 3, 8)).at[0, 6].set(1.0).at[1, 2].set(1.0)
+    pol = M.Method1QPolicy(states=states, q=q)
+    carry = pol.init(_seen([0.0, 0.0]))
+    prim, carry = pol.act(carry, _seen([0.0, 0.0]), None)
+    assert int(prim) == 6
+    # a new state: a new decision there
+    prim, carry = pol.act(carry, _seen([5.0, 0.0]), None)
+    assert int(prim) == 2
