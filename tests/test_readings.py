@@ -1,6 +1,10 @@
 """Each open reading (docs/readings.md) switches what it documents, and nothing else."""
 from __future__ import annotations
 
+import dataclasses
+import re
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,9 +29,12 @@ def _two_states():
 
 
 def _policy(switch_on, lost_switch=True):
+    # per-slot / per-code run lengths (the `overrun` reading, off here), where the policy has them
+    runs = {name: jnp.full(n, 100, jnp.int32) for name, n in (("slot_ticks", 3), ("lost_ticks", 9))
+            if name in {f.name for f in dataclasses.fields(Method1Policy)}}
     return Method1Policy(ells=_two_states(), actions=jnp.array([0, 1, 2], jnp.int32),
                          lost_actions=jnp.arange(9, dtype=jnp.int32) % 8, action_ticks=jnp.int32(100),
-                         switch_on=switch_on, lost_switch=lost_switch)
+                         switch_on=switch_on, lost_switch=lost_switch, **runs)
 
 
 def _obs(x, visible=(True, True), side=(1, 1)):
@@ -123,3 +130,67 @@ def test_the_baseline_returns_its_best_validation_table_or_its_last(keep):
     assert len(seen) == 3 and not np.array_equal(seen[0], seen[-1])
     np.testing.assert_array_equal(np.asarray(q), seen[0] if keep == "best" else seen[-1])
     assert log["kept_val_success_rate"] == (0.3 if keep == "best" else 0.2)
+
+
+# ---- the documented defaults: docs/readings.md's table against the code ----
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "readings.md"
+# the words of the table's default column that are not literals
+WORDS = {"open field": False, "walls": True}
+
+
+def documented_defaults() -> dict[str, object]:
+    """{"Class.field": default} from the table of docs/readings.md (its `param` and `default`
+    columns: `Class.field` or `Class.field`, `field`; values `x`, `field=x`, numbers or words)."""
+    lines = DOC.read_text().splitlines()
+    head = next(i for i, line in enumerate(lines) if line.startswith("| reading | param |"))
+    cols = [c.strip() for c in lines[head].strip("|").split("|")]
+    out = {}
+    for line in lines[head + 2:]:
+        if not line.startswith("|"):
+            break
+        cells = dict(zip(cols, (c.strip() for c in line.strip().strip("|").split("|"))))
+        names = re.findall(r"`([^`]+)`", cells["param"])
+        cls = names[0].split(".")[0]
+        fields = [n if "." in n else f"{cls}.{n}" for n in names]
+        values = [v.strip().strip("`") for v in cells["default"].split(",")]
+        assert len(values) == len(fields), line
+        for name, value in zip(fields, values):
+            value = value.split("=", 1)[1] if "=" in value else value
+            if value in WORDS:
+                value = WORDS[value]
+            elif value in ("True", "False"):
+                value = value == "True"
+            elif re.fullmatch(r"-?\d+", value):
+                value = int(value)
+            elif re.fullmatch(r"-?\d*\.\d+", value):
+                value = float(value)
+            out[name] = value
+    return out
+
+
+def test_the_documented_defaults_are_the_codes_defaults():
+    """Every default in docs/readings.md's table is the default of its param, both where the
+    param is defined and where Table 1 takes it from: a change of default fails here until the
+    doc says so."""
+    from sensorseg_jax.learning.qlearning import QConfig
+    from sensorseg_jax.params import SoccerParams
+
+    doc = documented_defaults()
+    assert set(doc) == {"SoccerParams.ball_decay_period", "SoccerParams.walls", "SoccerParams.trial_ticks",
+                        "Method1Config.switch_on", "Method1Config.lost_switch", "QConfig.keep",
+                        "Table1Config.eval_epsilon"}, sorted(doc)
+    table1 = T1.Table1Config()
+    defined = {"SoccerParams": SoccerParams(), "Method1Config": Method1Config(), "QConfig": QConfig()}
+    used = {"SoccerParams": table1.world.apply(make_scene(table1.scene).default_params()),
+            "Method1Config": table1.proposed, "QConfig": table1.previous_work, "Table1Config": table1}
+    fields = {f.name: f.default for f in dataclasses.fields(T1.Table1Config)}
+    for name, want in doc.items():
+        cls, field = name.split(".")
+        got_defined = fields[field] if cls == "Table1Config" else getattr(defined[cls], field)
+        for where, got in (("defined", got_defined), ("Table 1", getattr(used[cls], field))):
+            got = got.item() if hasattr(got, "item") else got
+            if isinstance(want, bool) or isinstance(want, str):
+                assert type(got) is type(want) and got == want, (name, where, got, want)
+            else:
+                assert not isinstance(got, bool) and got == pytest.approx(want), (name, where, got, want)
