@@ -1,7 +1,7 @@
 """The wide-view test (issue 22): every Table 1 row and the ceiling ladder's rungs, seen through wider views.
 
     python -m experiments.wide_view [--views 36,90,150] [--seed 0] [--trials 2000] [--smoke]
-                                    [--out results/wide_view] [--fresh] [--rows ...] [--rungs ...]
+                                    [--out results/wide_view] [--fresh] [--rows ...] [--rungs ...] [--fine-grid]
 
 It tells "the method cannot see" from "the method cannot use what it sees". For each view
 angle W the camera keeps the 36 deg camera's focal length and its image is widened
@@ -48,7 +48,9 @@ from sensorseg_jax.scenes import make_scene
 
 DEFAULT_VIEWS = (36.0, 90.0, 150.0)
 SCENE = "paper"            # the ladder's controllers know this scene's world; the camera model is its own
-DEFAULT_RUNGS = CL.RUNGS   # oracle, observation_controller, observation_memoryless, fine_grid_q, repeat_forward
+# fine_grid_q (tabular Q on the 6^5 grid, up to 150M ticks) is behind --fine-grid: it cost 536 s at 36 deg
+# (2000 trials, one core shared with other jobs), against 9-40 s for each of the other rungs.
+DEFAULT_RUNGS = tuple(r for r in CL.RUNGS if r != "fine_grid_q")
 TAXONOMY = ("goal", "ball_out", "robot_out", "timeout", "timeout_loop", "timeout_stuck", "timeout_other")
 
 
@@ -265,7 +267,11 @@ def main(argv=None):
     parser.add_argument("--rows", type=rows_type, default=None,
                         help="comma-separated Table 1 rows (default: every row of experiments.table1.METHODS)")
     parser.add_argument("--rungs", type=rungs_type, default=DEFAULT_RUNGS,
-                        help="comma-separated ceiling-ladder rungs, or 'none' (default: all five)")
+                        help="comma-separated ceiling-ladder rungs, or 'none' (default: all but fine_grid_q)")
+    parser.add_argument("--fine-grid", action="store_true",
+                        help="also run the fine_grid_q rung (tabular Q-learning on a 6^5 grid of x1..x5 plus the "
+                             "lost codes, Table 1's previous_work settings, at most 150M ticks; about 9 min per "
+                             "view on one shared core, 536 s measured at 36 deg with 2000 trials)")
     parser.add_argument("--fresh", action="store_true", help="recompute every cell even if a saved one matches")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress output")
     args = parser.parse_args(argv)
@@ -274,6 +280,8 @@ def main(argv=None):
     started = time.perf_counter()
     cache = enable_compilation_cache()
     rows = args.rows if args.rows is not None else tuple(T1.METHODS)
+    if args.fine_grid and "fine_grid_q" not in args.rungs:
+        args.rungs = tuple(r for r in CL.RUNGS if r in args.rungs or r == "fine_grid_q")
     cfg = WideViewConfig.make(args.trials or 2000, args.smoke)
     for v in args.views:   # a bad view or budget fails here, before anything runs
         cfg.at(v).world.apply(make_scene(SCENE).default_params()).validate()

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from experiments import ceiling as CL
 from experiments import table1 as T1
 from experiments import wide_view as W
 from sensorseg_jax.learning import evaluation as ev
@@ -107,6 +108,7 @@ def test_views_type_and_rows_type():
     with pytest.raises(Exception):
         W.rows_type("proposed,nosuch")
     assert W.rungs_type("none") == ()
+    assert "fine_grid_q" not in W.DEFAULT_RUNGS and set(W.DEFAULT_RUNGS) < set(CL.RUNGS)
 
 
 def test_a_row_cell_is_keyed_without_the_other_rows_sections():
@@ -143,7 +145,8 @@ SMOKE_TRIALS = 40
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("wide_view")
-    argv = ["--smoke", "--views", "36,120", "--trials", str(SMOKE_TRIALS), "--out", str(out), "--no-progress"]
+    argv = ["--smoke", "--views", "36,120", "--trials", str(SMOKE_TRIALS), "--out", str(out), "--no-progress",
+            "--fine-grid"]
     W.main(argv)
     return out, argv, json.loads((out / "results.json").read_text())
 
@@ -151,8 +154,8 @@ def smoke_run(tmp_path_factory):
 @pytest.mark.slow
 def test_smoke_run_has_every_row_and_rung_and_the_counts_add_up(smoke_run):
     out, _, res = smoke_run
-    names = list(T1.METHODS) + list(W.DEFAULT_RUNGS)
-    assert res["views"] == [36.0, 120.0] and res["rows"] == list(T1.METHODS) and res["rungs"] == list(W.DEFAULT_RUNGS)
+    names = list(T1.METHODS) + list(CL.RUNGS)   # every row and every rung (--fine-grid)
+    assert res["views"] == [36.0, 120.0] and res["rows"] == list(T1.METHODS) and res["rungs"] == list(CL.RUNGS)
     for key in ("config", "seed", "cells", "starts", "versions", "commit", "total_wall_seconds"):
         assert key in res
     digests = res["starts"]["per_view"]
@@ -180,7 +183,7 @@ def test_smoke_run_has_every_row_and_rung_and_the_counts_add_up(smoke_run):
 def test_a_rerun_reuses_every_cell(smoke_run):
     out, argv, _ = smoke_run
     before = {p: p.read_text() for p in (out / "cells").rglob("*.json")}
-    assert len(before) == 2 * (len(T1.METHODS) + len(W.DEFAULT_RUNGS))
+    assert len(before) == 2 * (len(T1.METHODS) + len(CL.RUNGS))
     W.main(argv)
     assert {p: p.read_text() for p in (out / "cells").rglob("*.json")} == before
 
@@ -214,7 +217,7 @@ def test_help_explains_every_flag(capsys):
     assert exc.value.code == 0
     text = capsys.readouterr().out
     for flag in ("--views", "--seed", "--trials", "--smoke", "--out", "--fresh", "--rows", "--rungs",
-                 "--no-progress", "--debug"):
+                 "--fine-grid", "--no-progress", "--debug"):
         assert flag in text, flag
 
 
