@@ -39,6 +39,7 @@ def test_fig15_doubles_the_ball_and_nothing_else_from_change_trial(monkeypatch, 
     assert after.replace(ball_diameter=params.ball_diameter) == params
 
 
+@pytest.mark.slow   # compiles a method 2 trainer (~30 s); the wiring test above runs by default
 def test_the_trainer_switches_to_params_after_at_change_trial():
     """Trials 0 .. change_trial - 1 run in `params`, the rest in `params_after` (here: a one-tick
     time limit, so every trial from the change on is a one-tick time-out)."""

@@ -36,10 +36,23 @@ def test_results_hold_both_methods_with_their_paper_values_and_figures(smoke_run
         assert (out / fig).stat().st_size > 1000
 
 
-def test_a_rerun_reuses_both_parts_and_a_new_seed_does_not(smoke_run):
+class _Recomputed(Exception):
+    pass
+
+
+def test_a_rerun_reuses_both_parts_and_a_new_seed_does_not(smoke_run, monkeypatch):
     out, _ = smoke_run
     before = {p.name: p.read_text() for p in (out / "parts").iterdir()}
+
+    def recompute(*args, **kwargs):
+        raise _Recomputed
+
+    monkeypatch.setattr(rrs, "run_method2", recompute)   # any part computed again raises
+    monkeypatch.setattr(rrs, "run_method1", recompute)
     rrs.main(["--smoke", "--scene", "mujoco_c", "--out", str(out), "--seed", "2"])
+    assert before == {p.name: p.read_text() for p in (out / "parts").iterdir()}
+    with pytest.raises(_Recomputed):
+        rrs.main(["--smoke", "--scene", "mujoco_c", "--out", str(out), "--seed", "3"])
     assert before == {p.name: p.read_text() for p in (out / "parts").iterdir()}
 
 
