@@ -162,10 +162,8 @@ def run_proposed_plus(scene, params, cfg: Table1Config, key, starts, progress):
         built = M.build(scene, params, cfg.proposed, key, progress)
         summary = M.summary(scene, cfg.proposed, built)
     with TM.phase("action_search"):
-        policy = built.policy.compact()
-        policy, log = AS.search_actions(scene, params, policy, lambda p, s, a: p.with_action(s, a),
-                                        lambda p, s: p.action_of(s), policy.decision_states(),
-                                        jax.random.fold_in(key, 0xAC7), cfg.proposed_plus, progress)
+        policy, log = AS.search_method1_actions(scene, params, built.policy.compact(),
+                                                jax.random.fold_in(key, 0xAC7), cfg.proposed_plus, progress)
         names = scene.primitive_names
         log["changes"] = [{**c, "from": names[c["from"]], "to": names[c["to"]]} for c in log["changes"]]
     with TM.phase("evaluation"):

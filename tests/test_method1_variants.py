@@ -131,10 +131,10 @@ def test_search_finds_the_primitive_that_scores_and_never_loses_goals():
                         whiten=jnp.eye(2)[None] * 1e-2, active=jnp.ones(1, bool), rank=jnp.ones(1, jnp.int32))
     pol = M.Method1Policy(ells=ells, actions=jnp.array([0], jnp.int32),
                           lost_actions=jnp.zeros(3, jnp.int32), action_ticks=jnp.int32(1), switch_on="state_change")
-    cfg = AS.SearchConfig(trials=256, sweeps=2)
-    found, log = AS.search_actions(GRID, GRID_PARAMS, pol, lambda p, s, a: p.with_action(s, a),
-                                   lambda p, s: p.action_of(s), [0], jax.random.PRNGKey(3), cfg, progress=False)
     starts = GRID.reset_batch(jax.random.PRNGKey(3), GRID_PARAMS, 256)
+    found, log = AS.search_actions(GRID, GRID_PARAMS, pol, lambda p, s, a: p.with_action(s, a),
+                                   lambda p, s: p.action_of(s), [0], starts, AS.SearchConfig(sweeps=2),
+                                   progress=False)
     goals = [ev.summarize(ev.run_trials(GRID, GRID_PARAMS, starts, pol.with_action(0, a)))["successes"]
              for a in range(GRID.num_primitives)]
     assert found.action_of(0) == int(np.argmax(goals))
@@ -155,3 +155,19 @@ def test_q_policy_is_greedy_on_its_state_and_holds_until_it_changes():
     # a new state: a new decision there
     prim, carry = pol.act(carry, _seen([5.0, 0.0]), None)
     assert int(prim) == 2
+
+
+def test_method1_search_tries_the_most_visited_states_first():
+    """Two states splitting the toy world at x = 30: most starts lie in the right one, so it goes
+    first (mutation caught: the states taken in slot order)."""
+    ells = _discs([[15.0, 50.0], [65.0, 50.0]], 1.0)
+    ells = ells.replace(cov=ells.cov * jnp.array([225.0, 1225.0])[:, None, None],
+                        whiten=ells.whiten / jnp.array([15.0, 35.0])[:, None, None])
+    pol = M.Method1Policy(ells=ells, actions=jnp.array([0, 0], jnp.int32), lost_actions=jnp.zeros(3, jnp.int32),
+                          action_ticks=jnp.int32(1), switch_on="state_change")
+    found, log = AS.search_method1_actions(GRID, GRID_PARAMS, pol, jax.random.PRNGKey(1),
+                                           AS.SearchConfig(trials=128), progress=False)
+    assert sorted(log["order"]) == pol.decision_states()
+    assert log["visits"] == sorted(log["visits"], reverse=True) and log["visits"][0] > 0
+    assert log["order"][0] == 1
+    assert log["search_ticks"] > 0

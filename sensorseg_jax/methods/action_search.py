@@ -29,7 +29,7 @@ class SearchConfig:
     scored on the same `trials` fresh starts (drawn from the row's own key, never the
     evaluation starts)."""
 
-    trials: int = static(384)
+    trials: int = static(320)
     sweeps: int = static(1)
 
     def validate(self) -> "SearchConfig":
@@ -53,17 +53,16 @@ def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: i
 
 
 def search_actions(scene: Scene, params, policy, set_action: Callable, get_action: Callable, states,
-                   key, config: SearchConfig = SearchConfig(), progress: bool = True):
-    """Coordinate ascent over `states` (ints); returns (policy, log).
+                   starts, config: SearchConfig = SearchConfig(), progress: bool = True):
+    """Coordinate ascent over `states` (ints, in this order) on `starts`; returns (policy, log).
 
     `set_action(policy, state, a)` gives the policy with state's primitive set to a (jittable,
     state and a traced); `get_action(policy, state)` reads it. The log holds the search ticks,
     the goals of the current map before each state was tried, and every change made."""
     from tqdm.auto import tqdm
 
-    trials, sweeps = config.validate().trials, config.sweeps
+    trials, sweeps = starts.t.shape[0], config.validate().sweeps
     score = _candidates_fn(scene, params, set_action, scene.num_primitives)
-    starts = scene.reset_batch(key, params, trials)
     ticks, changes, curve = 0, [], []
     bar = tqdm(total=sweeps * len(states), desc="method 1: actions by trial", unit="state",
                disable=not progress, leave=False)
@@ -83,3 +82,19 @@ def search_actions(scene: Scene, params, policy, set_action: Callable, get_actio
     bar.close()
     return policy, {"search_ticks": ticks, "trials": trials, "sweeps": sweeps, "changes": changes,
                     "goals_before_each_state": curve}
+
+
+def search_method1_actions(scene: Scene, params, policy, key, config: SearchConfig = SearchConfig(),
+                           progress: bool = True):
+    """A method 1 policy's map searched on `config.trials` fresh starts drawn from `key`, the
+    most visited states first (visits counted by running the built map on those starts, and
+    those ticks counted too). Returns (policy, log)."""
+    from sensorseg_jax.methods.method1_diagnosis import execution_stats
+
+    starts = scene.reset_batch(key, params, config.validate().trials)
+    visits = execution_stats(scene, params, starts, policy)
+    order = sorted(policy.decision_states(), key=lambda j: -int(visits["decisions"][j]))
+    found, log = search_actions(scene, params, policy, lambda p, s, a: p.with_action(s, a),
+                                lambda p, s: p.action_of(s), order, starts, config, progress)
+    return found, {**log, "search_ticks": log["search_ticks"] + visits["ticks"], "order": order,
+                   "visits": [int(visits["decisions"][j]) for j in order]}

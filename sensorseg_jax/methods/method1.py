@@ -13,6 +13,9 @@ Search time = every tick simulated while building, summed over all envs.
 
 One stage is one pure function (`make_stage`): the Python driver `build` loops over
 stages with a progress bar; `make_build` scans the same function for `vmap` over seeds.
+Beyond the paper (off by default): a precision boundary per state, an action that ends
+after its state's longest built run, a Q-learned map over the states (`learn_actions`);
+`methods.action_search` chooses each state's primitive by trial (Table 1's proposed_plus).
 """
 from __future__ import annotations
 
@@ -118,27 +121,19 @@ BOUNDARY_RULES = ("concentration", "precision")
 class Method1Policy(Policy):
     """The policy the state space implies: classify x, repeat its state's primitive.
 
-    When an action ends (open reading "method 1's decision rule", docs/readings.md):
-    - `switch_on="lower_stage"` (the paper's main text, Simulation I: the robot "continues
-      to take the same action (downward) until entering the state S_1^rt belonging to
-      S_1"): the primitive is repeated until x enters a state of a lower stage than the
-      one the action was chosen in. Footnote 3 adds only that switching on every state
-      change gives the same path there.
-    - `switch_on="lower_or_leave"`: as lower_stage, but the action also ends when x
-      leaves the ellipsoid of the state it was chosen in.
-    - `switch_on="stage_change"`: as lower_stage, but an action also ends when x falls
-      into a state of a higher stage (the promise of reaching a lower stage is broken).
-    - `switch_on="state_change"`: repeated until the state that owns x changes.
-    - `lost_switch`: with the ball or the goal out of view, the action also ends when the
-      lost code (which side each object was lost to) changes: a lost code is a state too.
-    An action chosen outside every state (the nearest state's, or a lost code's) ends in
-    the first state entered. Either way an action lasts at most the construction interval `action_ticks` (beyond
-    it the construction promised nothing); with action_ticks = 1 a decision is made every
-    tick (the fixed-length reference). Deciding: an observed vector takes the action of
-    the state that owns it (lowest stage, then smallest Mahalanobis distance); a vector
-    inside no ellipsoid takes the nearest one; a decision without a view takes the action
-    of its lost code: the primitive that most often led into a constructed state in one
-    action during construction.
+    Deciding: an observed x takes the action of the state that owns it (lowest stage, then
+    smallest Mahalanobis distance; outside every ellipsoid, the nearest one's); with an
+    object out of view, the action of its lost code. When a held action ends is the open
+    reading "method 1's decision rule" (docs/readings.md), `switch_on`:
+    - "lower_stage" (the paper's): when x enters a state of a lower stage than the one
+      the action was chosen in;
+    - "lower_or_leave": that, or x leaves the chosen state's ellipsoid;
+    - "stage_change": that, or x falls into a state of a higher stage;
+    - "state_change": whenever the owning state changes.
+    `lost_switch` also ends it when the lost code changes. An action chosen outside every
+    state ends in the first state entered, and every action after `action_ticks` (one tick:
+    the fixed-length reference decides every tick); with `overrun` (beyond the paper), after
+    its state's longest built run (`slot_ticks`, `lost_ticks`) instead.
     """
 
     ells: E.Ellipsoids

@@ -58,18 +58,20 @@ def _stats_fn(scene: Scene, params, num_states: int):
             return nxt, pc, owner, held, k, acc
 
         out = jax.lax.while_loop(lambda c: jnp.any(c[0].event == RUNNING), body, c0)
-        return out[-1]
+        return {**out[-1], "ticks": jnp.sum(out[0].t)}
 
     return run
 
 
 def execution_stats(scene: Scene, params, starts: SceneState, policy, seed: int = 0) -> dict:
-    """Per decision state: decisions, mean / max ticks held, and how trials ended under it."""
+    """Per decision state: decisions, mean / max ticks held, and how trials ended under it;
+    `ticks`: the ticks the trials took."""
     num_states = policy.ells.active.shape[0] + num_lost_codes(scene.num_objects)
     acc = jax.jit(_stats_fn(scene, params, num_states))(starts, policy, jax.random.PRNGKey(seed))
     acc = jax.tree.map(np.asarray, acc)
     return {"decisions": acc["decisions"], "held_mean": acc["held_sum"] / np.maximum(acc["decisions"], 1),
-            "held_max": acc["held_max"], "ended": {e: acc["ended"][:, i] for i, e in enumerate(EVENTS)}}
+            "held_max": acc["held_max"], "ended": {e: acc["ended"][:, i] for i, e in enumerate(EVENTS)},
+            "ticks": int(acc["ticks"])}
 
 
 def _promise_kept(ells: E.Ellipsoids):
