@@ -16,7 +16,6 @@ from sensorseg_jax.params import ParamError
 from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.scenes.base import GOAL, TIMEOUT
 
-
 # --- Fig. 15: the world changes at change_trial ----------------------------------------------------
 
 class _Stop(Exception):

@@ -19,8 +19,15 @@ import pytest
 from sensorseg_jax.params import ParamError
 from sensorseg_jax.scenes import make_scene, scene_names
 from sensorseg_jax.scenes.base import BALL_OUT, GOAL, ROBOT_OUT, RUNNING, TIMEOUT
-from sensorseg_jax.scenes.mjcf import (CAMERA_NAME, ModelIndex, MjxParams, MjxSceneParams,
-                                       build_model, fovy_deg, wheel_targets)
+from sensorseg_jax.scenes.mjcf import (
+    CAMERA_NAME,
+    MjxParams,
+    MjxSceneParams,
+    ModelIndex,
+    build_model,
+    fovy_deg,
+    wheel_targets,
+)
 from sensorseg_jax.scenes.paper import wheel_commands
 from sensorseg_jax.sensing.camera import project_scene
 from tests.engine_checks import check_the_harness_runs
@@ -89,7 +96,7 @@ def test_small_cpu_linalg_matches_numpy_and_leaves_no_lapack_calls():
     spd = a @ np.swapaxes(a, -1, -2) + 12 * np.eye(12, dtype=np.float32)
     low = jax.jit(lambda x: jnp.linalg.cholesky(x))
     assert np.allclose(low(spd), np.linalg.cholesky(spd.astype(np.float64)), atol=1e-5)
-    from tests.test_linalg import OLD_JAXLIB   # jaxlib < 0.11, read independently of the package
+    from tests.test_linalg import OLD_JAXLIB  # jaxlib < 0.11, read independently of the package
 
     assert cpu_linalg._installed is OLD_JAXLIB
     if OLD_JAXLIB:

@@ -6,7 +6,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sensorseg_jax.params import SoccerParams
 from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.scenes.base import BALL_OUT, GOAL, ROBOT_OUT, RUNNING, TIMEOUT
 from sensorseg_jax.scenes.paper import PaperScene, ball_robot_gap, heading_cos_sin, rotate_cos_sin

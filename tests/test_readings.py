@@ -13,7 +13,7 @@ import pytest
 from experiments import table1 as T1
 from sensorseg_jax.learning.policy import EpsilonPolicy, RepeatPrimitive
 from sensorseg_jax.methods import ellipsoids as E
-from sensorseg_jax.methods.method1 import NO_STAGE, Method1Config, Method1Policy
+from sensorseg_jax.methods.method1 import Method1Config, Method1Policy
 from sensorseg_jax.params import ParamError
 from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.sensing.obs import Obs

@@ -22,8 +22,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from sensorseg_jax.scenes.mjcf import (CAMERA_NAME, COLLISION_GROUP, ROBOT_GROUP, ModelIndex,
-                                       MjxSceneParams, build_model)
+from sensorseg_jax.scenes.mjcf import (
+    CAMERA_NAME,
+    COLLISION_GROUP,
+    ROBOT_GROUP,
+    MjxSceneParams,
+    ModelIndex,
+    build_model,
+)
 from sensorseg_jax.sensing.camera import project_scene, to_camera
 
 N_POSES = 300

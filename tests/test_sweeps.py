@@ -15,8 +15,17 @@ import pytest
 
 from sensorseg_jax.params import ParamError
 from sensorseg_jax.pytree import pytree_dataclass, static
-from sensorseg_jax.sweeps import (FAILED, OK, Experiment, ResultStore, apply_overrides, load_table, parse_grid,
-                                  plan, run_sweep)
+from sensorseg_jax.sweeps import (
+    FAILED,
+    OK,
+    Experiment,
+    ResultStore,
+    apply_overrides,
+    load_table,
+    parse_grid,
+    plan,
+    run_sweep,
+)
 from sensorseg_jax.sweeps.batching import stack, structure
 
 ROOT = Path(__file__).resolve().parents[1]

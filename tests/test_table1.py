@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from experiments import table1
+from sensorseg_jax._xla import worker_count
 from sensorseg_jax.learning.policy import EpsilonPolicy
 from sensorseg_jax.methods import grid as G
+from sensorseg_jax.results import fingerprint
 from sensorseg_jax.sensing.camera import FEATURE_RANGES
 from sensorseg_jax.sensing.obs import Obs
-from sensorseg_jax._xla import worker_count
-from sensorseg_jax.results import fingerprint
 
 
 def grid_state_counts():
