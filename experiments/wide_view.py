@@ -306,12 +306,15 @@ def main(argv=None):
                                  "(camera.seen_through); the baseline's validation starts the same way",
                           "same_poses_at_every_view": True, "per_view": digests},
                "cells": cells, "total_wall_seconds": total,
+               # the cells' own wall seconds, summed (a run that reloads saved cells is itself short)
+               "cells_wall_seconds": sum(c["wall_seconds"] for view in cells.values() for c in view.values()),
                "compilation_cache": None if cache is None else str(cache)}
     path = finish(args.out, payload, started)
     meta = json.loads(path.read_text())
     note = (f"Scene `{SCENE}`, seed {args.seed}, {cfg.table1.trials} trials per cell (the same starts at every view, "
             f"pose digest {poses.pop()}){', smoke budgets' if args.smoke else ', Table 1 budgets'}; "
-            f"{total:.0f} s wall on {meta['device']['kind']} ({meta['device']['cpu_count']} CPUs), "
+            f"the cells took {payload['cells_wall_seconds']:.0f} s wall in all (this run {total:.0f} s) on "
+            f"{meta['device']['kind']} ({meta['device']['cpu_count']} CPUs, one core per run, shared), "
             f"commit {meta['commit']}.")
     (args.out / "wide_view.md").write_text(markdown(cells, args.views, names, note))
     figure(cells, args.views, names, args.out / "wide_view.png",
