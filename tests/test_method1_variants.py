@@ -171,3 +171,23 @@ def test_method1_search_tries_the_most_visited_states_first():
     assert log["visits"] == sorted(log["visits"], reverse=True) and log["visits"][0] > 0
     assert log["order"][0] == 1
     assert log["search_ticks"] > 0
+
+
+def test_diagnosis_counts_every_trial_end_and_measures_over_coverage():
+    """One stage-1 state over the whole toy world taking "up": every trial ends under it or a lost
+    code, and its over-coverage is the share of starts from which repeating "up" misses the goal
+    (mutation caught: success counted from the first tick, or ends not attributed)."""
+    from sensorseg_jax.methods import method1_diagnosis as D
+
+    ells = E.Ellipsoids(mean=jnp.zeros((1, 2)) + GRID_PARAMS.size / 2, cov=jnp.eye(2)[None] * 1e4,
+                        whiten=jnp.eye(2)[None] * 1e-2, active=jnp.ones(1, bool), rank=jnp.ones(1, jnp.int32))
+    pol = M.Method1Policy(ells=ells, actions=jnp.array([0], jnp.int32), lost_actions=jnp.zeros(3, jnp.int32),
+                          action_ticks=jnp.int32(GRID_PARAMS.trial_ticks))
+    starts = GRID.reset_batch(jax.random.PRNGKey(2), GRID_PARAMS, 200)
+    stats = D.execution_stats(GRID, GRID_PARAMS, starts, pol)
+    assert sum(int(v.sum()) for v in stats["ended"].values()) == 200
+    goals = ev.summarize(ev.run_trials(GRID, GRID_PARAMS, starts, pol))["successes"]
+    assert int(stats["ended"]["goal"].sum()) == goals and stats["decisions"][0] >= 200
+    cover = D.over_coverage(GRID, GRID_PARAMS, pol, jax.random.PRNGKey(2), 200, GRID_PARAMS.trial_ticks)
+    assert cover["owned"][0] == 200 and cover["inside_share"] == 1.0
+    assert cover["broken_share"][0] == pytest.approx(1 - goals / 200)
