@@ -47,19 +47,18 @@ def _seen(x):
 
 
 def test_precision_radius_is_the_largest_radius_that_keeps_the_promise():
-    # Sorted by delta: S S F S F F S F (S = the primitive reached its target). Running precision:
-    # 1, 1, .67, .75, .6, .5, .57, .5. With min_precision 0.6 the largest radius is delta = 5
-    # (3 of 5), not 3 where the precision first drops below 1, and not the boundary.
+    # Sorted by delta: S F S S S F F F (S = the primitive reached its target). Running precision:
+    # 1, .5, .67, .75, .8, .67, .57, .5. With min_precision 0.6 the largest radius is delta = 6
+    # (4 of 6): not 1, before the precision first dips below 0.6, and not the boundary.
     delta = jnp.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0])
-    success = jnp.array([1, 1, 0, 1, 0, 0, 1, 0], bool)
+    success = jnp.array([1, 0, 1, 1, 1, 0, 0, 0], bool)
     tried = jnp.ones(8, bool)
     r = M.precision_radius(delta, tried, success, boundary=7.5, min_precision=0.6, min_points=1)
-    assert float(r) == 5.0
+    assert float(r) == 6.0
     # the boundary caps it; too few successes give no radius; untried starts do not count
     assert float(M.precision_radius(delta, tried, success, 4.5, 0.5, 1)) == 4.0
-    assert float(M.precision_radius(delta, tried, success, 7.5, 0.6, 4)) == 0.0
-    skip_failures = tried & success
-    assert float(M.precision_radius(delta, skip_failures, success, 7.5, 0.99, 1)) == 7.0
+    assert float(M.precision_radius(delta, tried, success, 7.5, 0.6, 5)) == 0.0
+    assert float(M.precision_radius(delta, tried & success, success, 7.5, 0.99, 1)) == 5.0
 
 
 def test_precision_boundary_shrinks_the_ellipsoid_about_its_centre():
