@@ -4,7 +4,7 @@ The blocks are taken from README.md verbatim, joined in order (the second uses t
 names) and run as one script in a fresh interpreter, in a temporary folder, with
 SENSORSEG_SMOKE=1 in its environment. The blocks read that variable themselves (their
 `SMOKE = ...` line): nothing in them is substituted, so the code a reader sees is the code
-that runs, on a budget of seconds instead of Table 1's. Most of that time is XLA compiling
+that runs, on a tiny budget instead of Table 1's. Much of the time is XLA compiling
 method 1; the script uses the experiments' persistent compilation cache
 (`sensorseg_jax._xla.cache_dir()`, ~/.cache/sensorseg_jax/jax), so a second run loads what the
 first compiled. Cold, that is about three minutes of CPU, so the run is marked slow
