@@ -9,6 +9,7 @@ Rows (all evaluated on the same `--trials` starts drawn from `--seed`):
   proposed_plus  beyond the paper: the proposed row's own states, each state's primitive
                  chosen by trial (`methods.action_search`); its search ticks count the
                  construction and every tick of the search
+  fixed_length_plus  the same search over the fixed_length row's states
 Each finished row is saved under DIR/rows/ at once; a rerun with the same settings
 reuses it (so a killed run resumes), `--fresh` recomputes everything. The rows run side by
 side, one process per core with one XLA thread each (`--workers`, default one per core);
@@ -49,9 +50,18 @@ PAPER = {
     "fixed_length": {"num_states": 121, "search_ticks": 250_000_000, "success_rate": None,
                      "note": "about half of 243 states and of 500M ticks; success not better than 77.4 %"},
 }
-METHODS = ("previous_work", "proposed", "fixed_length", "proposed_plus")
+METHODS = ("previous_work", "proposed", "fixed_length", "proposed_plus", "fixed_length_plus")
 PAPER_METHODS = METHODS[:3]   # the paper's rows; the others go beyond it
-LONGEST_FIRST = ("previous_work", "fixed_length", "proposed_plus", "proposed")
+SEARCHED = {"proposed_plus": "proposed", "fixed_length_plus": "fixed_length"}   # row -> the row it searches
+
+
+def sections_of(method: str) -> set:
+    """The Table1Config fields named after rows that `method` reads: its own, and for a
+    searched row the searched row's and the search's (`proposed_plus`)."""
+    return {method} | ({SEARCHED[method], "proposed_plus"} if method in SEARCHED else set())
+
+
+LONGEST_FIRST = ("previous_work", "fixed_length_plus", "proposed_plus", "fixed_length", "proposed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,7 +115,8 @@ class Table1Config:
     # tick from the goal: 0 goals in 2.1M one-tick rollouts from resets).
     fixed_length: M.Method1Config = M.Method1Config(action_ticks=1, max_stages=30, explore_envs=16384)
     previous_work: QL.QConfig = QL.QConfig()
-    # Beyond the paper: the proposed row's states with their primitives chosen by trial.
+    # Beyond the paper: the proposed (fixed_length) row's states with their primitives chosen
+    # by trial; the same search config serves both rows.
     proposed_plus: AS.SearchConfig = AS.SearchConfig()
 
     @staticmethod
@@ -155,12 +166,12 @@ def run_method1(scene, params, m1cfg: M.Method1Config, key, starts, progress, ev
             "construction": {k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")}}
 
 
-def run_proposed_plus(scene, params, cfg: Table1Config, key, starts, progress):
-    """The proposed row's construction (same config and key: the same states), then each
-    state's primitive chosen by trial on starts drawn from `key` (not the evaluation's)."""
+def run_searched(scene, params, cfg: Table1Config, m1cfg: M.Method1Config, key, starts, progress):
+    """A method 1 row's construction (its config and key: the same states), then each state's
+    primitive chosen by trial on starts drawn from `key` (not the evaluation's)."""
     with TM.phase("construction"):
-        built = M.build(scene, params, cfg.proposed, key, progress)
-        summary = M.summary(scene, cfg.proposed, built)
+        built = M.build(scene, params, m1cfg, key, progress)
+        summary = M.summary(scene, m1cfg, built)
     with TM.phase("action_search"):
         policy, log = AS.search_method1_actions(scene, params, built.policy.compact(),
                                                 jax.random.fold_in(key, 0xAC7), cfg.proposed_plus, progress)
@@ -185,9 +196,10 @@ def _row_compute(cfg: Table1Config, seed: int, method: str, progress: bool = Fal
         if method == "previous_work":
             val_starts = cfg.world.starts(scene, cfg.val_trials, seed + 1_000_003)
             row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
-        elif method == "proposed_plus":   # the proposed row's key: its states are that row's
-            key = jax.random.fold_in(jax.random.PRNGKey(seed), METHODS.index("proposed"))
-            row = run_proposed_plus(scene, params, cfg, key, starts, progress)
+        elif method in SEARCHED:   # the searched row's key and config: its states are that row's
+            base = SEARCHED[method]
+            key = jax.random.fold_in(jax.random.PRNGKey(seed), METHODS.index(base))
+            row = run_searched(scene, params, cfg, getattr(cfg, base), key, starts, progress)
         else:
             row = run_method1(scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon)
     return {"method": method, **row, "wall_seconds": time.perf_counter() - t0,

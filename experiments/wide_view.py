@@ -127,10 +127,11 @@ def cell_record(kind: str, name: str, view: float, raw: dict) -> dict:
 
 
 def row_spec(t1cfg: T1.Table1Config, method: str, seed: int) -> dict:
-    """What a row's saved cell is keyed on: Table 1's config less the other rows' own sections
-    (a field named after another row of METHODS), so a row added to table1 later (with its
-    config field) does not invalidate the cells already saved; any other change does."""
-    others = set(T1.METHODS) - {method}
+    """What a row's saved cell is keyed on: Table 1's config less the sections of the rows it
+    does not read (a field named after a row of METHODS; `table1.sections_of`), so a row added
+    to table1 later (with its config field) does not invalidate the cells already saved; any
+    other change does."""
+    others = set(T1.METHODS) - T1.sections_of(method)
     cfg = {f.name: getattr(t1cfg, f.name) for f in dataclasses.fields(t1cfg) if f.name not in others}
     return {"kind": "row", "method": method, "cfg": cfg, "seed": seed}
 
