@@ -97,7 +97,7 @@ def test_another_seed_or_config_is_another_run(tmp_path, monkeypatch):
     assert calls == [(3, m) for m in table1.METHODS]
     calls.clear()
     rows = table1.run_rows(cfg, 3, tmp_path, progress=False, workers=1)
-    assert calls == [] and [r["seed_used"] for r in rows] == [3, 3, 3]
+    assert calls == [] and [r["seed_used"] for r in rows] == [3] * len(table1.METHODS)
     rows = table1.run_rows(cfg, 4, tmp_path, progress=False, workers=1)
     assert calls == [(4, m) for m in table1.METHODS] and all(r["seed_used"] == 4 for r in rows)
     calls.clear()
