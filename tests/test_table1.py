@@ -128,7 +128,7 @@ def test_eval_epsilon_reaches_every_rows_evaluation(stubbed_rows):
     """Table1Config.eval_epsilon is the policy every row is scored with."""
     for eps in (0.0, 0.25):
         cfg = dataclasses.replace(table1.Table1Config.smoke(trials=4), eval_epsilon=eps)
-        for method in table1.METHODS:
+        for method in ("previous_work", "proposed", "fixed_length"):   # the paper's rows
             stubbed_rows.clear()
             table1._row_compute(cfg, 0, method)
             (policy,) = stubbed_rows
