@@ -18,6 +18,7 @@ Model, per tick of `tick` seconds split into `substeps`:
 
 A state is a dict of arrays with a leading env axis (see `from_jax_state`).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -74,7 +75,7 @@ class NumpyPaperStep:
         fwd = np.stack([np.cos(theta), np.sin(theta)], 1)
         left = np.stack([-fwd[:, 1], fwd[:, 0]], 1)
         rel = ball - robot
-        bx, by = np.sum(rel * fwd, 1), np.sum(rel * left, 1)          # body frame
+        bx, by = np.sum(rel * fwd, 1), np.sum(rel * left, 1)  # body frame
         qx = np.clip(bx, -self.half_len, self.half_len)
         qy = np.clip(by, -self.half_wid, self.half_wid)
         ox, oy = bx - qx, by - qy
@@ -89,14 +90,16 @@ class NumpyPaperStep:
         ny = np.where(inside, np.where(via_x, 0.0, sgn_y), oy / safe)
         qx = np.where(inside & via_x, sgn_x * self.half_len, qx)
         qy = np.where(inside & ~via_x, sgn_y * self.half_wid, qy)
-        normal = nx[:, None] * fwd + ny[:, None] * left               # world frame
+        normal = nx[:, None] * fwd + ny[:, None] * left  # world frame
         arm = qx[:, None] * fwd + qy[:, None] * left
         # Velocity of the surface point: translation plus omega x arm.
         surf = v[:, None] * fwd + omega[:, None] * np.stack([-arm[:, 1], arm[:, 0]], 1)
         closing = np.sum((vel - surf) * normal, 1)
         touch = inside | (dist < self.radius)
         hit = touch & (closing < 0)
-        vel = np.where(hit[:, None], vel - ((1 + self.restitution) * closing)[:, None] * normal, vel)
+        vel = np.where(
+            hit[:, None], vel - ((1 + self.restitution) * closing)[:, None] * normal, vel
+        )
         ball = np.where(touch[:, None], robot + arm + self.radius * normal, ball)
         return ball.astype(self.dtype), vel.astype(self.dtype)
 
@@ -108,7 +111,9 @@ class NumpyPaperStep:
         goal = (ball1[:, 1] > half) & (np.abs(x_at_line) < 0.5 * self.goal_w)
         ball_out = np.any(np.abs(ball1) > half, 1)
         robot_out = np.any(np.abs(robot1) > half, 1)
-        return np.select([goal, ball_out, robot_out], [GOAL, BALL_OUT, ROBOT_OUT], RUNNING).astype(np.int32)
+        return np.select([goal, ball_out, robot_out], [GOAL, BALL_OUT, ROBOT_OUT], RUNNING).astype(
+            np.int32
+        )
 
     # --- camera --------------------------------------------------------------------
     def camera(self, robot, theta, ball):
@@ -133,7 +138,11 @@ class NumpyPaperStep:
         lb, db = cam(np.array([0.5 * self.goal_w, y], self.dtype))
         k = hw / f
         lo, hi = np.zeros_like(la), np.ones_like(la)
-        for g0, g1 in ((k * da - la, k * db - lb), (k * da + la, k * db + lb), (da - self.near, db - self.near)):
+        for g0, g1 in (
+            (k * da - la, k * db - lb),
+            (k * da + la, k * db + lb),
+            (da - self.near, db - self.near),
+        ):
             slope = g1 - g0
             with np.errstate(divide="ignore", invalid="ignore"):
                 root = -g0 / slope
@@ -146,15 +155,18 @@ class NumpyPaperStep:
         e_lat = la[:, None] + ends * (lb - la)[:, None]
         e_dep = np.maximum(da[:, None] + ends * (db - da)[:, None], self.near)
         eu = np.clip(f * e_lat / e_dep, -hw, hw)
-        height = (np.clip(f * (self.goal_h - self.cam_h) / e_dep, -hh, hh)
-                  - np.clip(-f * self.cam_h / e_dep, -hh, hh))
+        height = np.clip(f * (self.goal_h - self.cam_h) / e_dep, -hh, hh) - np.clip(
+            -f * self.cam_h / e_dep, -hh, hh
+        )
         swap = eu[:, 0] > eu[:, 1]
         h_l = np.where(swap, height[:, 1], height[:, 0])
         h_r = np.where(swap, height[:, 0], height[:, 1])
         x3 = 0.5 * (h_l + h_r)
         x4 = 0.5 * (eu[:, 0] + eu[:, 1])
         x5 = (h_l - h_r) / np.where(x3 > 0, x3, 1.0)
-        x = np.stack([2 * r_px * ball_vis, u * ball_vis, x3 * goal_vis, x4 * goal_vis, x5 * goal_vis], 1)
+        x = np.stack(
+            [2 * r_px * ball_vis, u * ball_vis, x3 * goal_vis, x4 * goal_vis, x5 * goal_vis], 1
+        )
         return x.astype(self.dtype), np.stack([ball_vis, goal_vis], 1)
 
     # --- one tick --------------------------------------------------------------------
@@ -169,27 +181,50 @@ class NumpyPaperStep:
             ball, vel = self._bounce(robot, theta, v, omega, ball, vel)
         t = state["t"] + 1
         event = self._event(state["ball_xy"], ball, robot)
-        event = np.where((event == RUNNING) & (t >= self.trial_ticks), TIMEOUT, event).astype(np.int32)
+        event = np.where((event == RUNNING) & (t >= self.trial_ticks), TIMEOUT, event).astype(
+            np.int32
+        )
         if self.delay:
             x, vis = self.camera(state["robot_xy"], state["theta"], state["ball_xy"])
         else:
             x, vis = self.camera(robot, theta, ball)
         seen_side = np.where(x[:, [1, 3]] < 0, -1, 1)
         side = np.where(vis, seen_side, state["side"]).astype(np.int32)
-        new = dict(robot_xy=robot, theta=theta, wheels=wheels, ball_xy=ball, ball_vel=vel,
-                   x=x, visible=vis, side=side, event=event, t=t.astype(np.int32))
+        new = dict(
+            robot_xy=robot,
+            theta=theta,
+            wheels=wheels,
+            ball_xy=ball,
+            ball_vel=vel,
+            x=x,
+            visible=vis,
+            side=side,
+            event=event,
+            t=t.astype(np.int32),
+        )
         done = state["event"] != RUNNING
-        return {key: np.where(done.reshape((-1,) + (1,) * (val.ndim - 1)), state[key], val)
-                for key, val in new.items()}
+        return {
+            key: np.where(done.reshape((-1,) + (1,) * (val.ndim - 1)), state[key], val)
+            for key, val in new.items()
+        }
 
 
 def from_jax_state(state, dtype=np.float32) -> dict:
     """A batched `SceneState` of the paper scene -> the dict of NumPy arrays used here."""
     w, o = state.world, state.obs
     f = lambda a: np.asarray(a, dtype)
-    return dict(robot_xy=f(w.robot_xy), theta=f(w.theta), wheels=f(w.wheels), ball_xy=f(w.ball_xy),
-                ball_vel=f(w.ball_vel), x=f(o.x), visible=np.asarray(o.visible), side=np.asarray(o.side),
-                event=np.asarray(state.event), t=np.asarray(state.t))
+    return dict(
+        robot_xy=f(w.robot_xy),
+        theta=f(w.theta),
+        wheels=f(w.wheels),
+        ball_xy=f(w.ball_xy),
+        ball_vel=f(w.ball_vel),
+        x=f(o.x),
+        visible=np.asarray(o.visible),
+        side=np.asarray(o.side),
+        event=np.asarray(state.event),
+        t=np.asarray(state.t),
+    )
 
 
 __all__ = ["NumpyPaperStep", "from_jax_state", "PWS8", "PWS9"]

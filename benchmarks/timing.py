@@ -1,4 +1,5 @@
 """Timing shared by the benchmarks: wall and CPU seconds of repeated calls."""
+
 from __future__ import annotations
 
 import time

@@ -20,6 +20,7 @@ A weak method sits far below the rungs above it; a hard world brings the oracle 
 Each finished rung is saved under DIR/rungs/ at once; a rerun with the same settings
 reuses it (so a killed run resumes), `--fresh` recomputes everything.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,16 +43,22 @@ from sensorseg_jax.params import ParamError
 from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene
 
-CEILING_SCENES = ("paper",)   # scenes whose world and kinematics the controllers know
-RUNGS = ("oracle", "observation_controller", "observation_memoryless", "fine_grid_q", "repeat_forward")
+CEILING_SCENES = ("paper",)  # scenes whose world and kinematics the controllers know
+RUNGS = (
+    "oracle",
+    "observation_controller",
+    "observation_memoryless",
+    "fine_grid_q",
+    "repeat_forward",
+)
 TAXONOMY = ("goal", "ball_out", "robot_out", "timeout_loop", "timeout_stuck", "timeout_other")
 # Table 1 of the paper, drawn as reference lines (success from 5000 trials).
 PAPER_TABLE1 = {"previous work (3^5 grid + Q)": 0.774, "proposed (method 1)": 0.833}
 MEMORY = {
     "oracle": "push phase (1 flag); sees the true current poses",
     "observation_controller": "ball and both goal posts in its own frame, dead-reckoned from its own "
-                              "commands between sightings; wheel-speed model; last tick's motion; "
-                              "push phase (11 floats, 2 flags)",
+    "commands between sightings; wheel-speed model; last tick's motion; "
+    "push phase (11 floats, 2 flags)",
     "observation_memoryless": "none: the current sighting only",
     "fine_grid_q": "the state it holds its primitive in (hold until the state changes)",
     "repeat_forward": "none",
@@ -63,20 +70,34 @@ class CeilingConfig:
     scene: str = "paper"
     trials: int = 5000
     val_trials: int = 1000
-    levels: int = 6                        # fine grid: levels per feature
-    quantile_starts: int = 16384           # fresh starts whose features give the cut points
+    levels: int = 6  # fine grid: levels per feature
+    quantile_starts: int = 16384  # fresh starts whose features give the cut points
     law: C.LawConfig = C.LawConfig()
     # Q-learning on the fine grid: Table 1's previous_work settings, a 150M-tick cap and an
     # earlier stop when validation success stalls (QConfig's rule).
-    fine_grid_q: QL.QConfig = QL.QConfig(budget_ticks=150_000_000, eval_every_ticks=16_384 * 250 * 5)
-    params: tuple = ()                     # (key, value) overrides of the scene's default params
+    fine_grid_q: QL.QConfig = QL.QConfig(
+        budget_ticks=150_000_000, eval_every_ticks=16_384 * 250 * 5
+    )
+    params: tuple = ()  # (key, value) overrides of the scene's default params
 
     @staticmethod
     def smoke(scene: str = "paper", trials: int = 200) -> "CeilingConfig":
-        q = QL.QConfig(num_envs=256, chunk_ticks=50, pool_size=512, budget_ticks=256 * 50 * 2,
-                       eval_every_ticks=256 * 50 * 2, val_trials=100)
-        return CeilingConfig(scene=scene, trials=trials, val_trials=100, levels=4, quantile_starts=1024,
-                             fine_grid_q=q)
+        q = QL.QConfig(
+            num_envs=256,
+            chunk_ticks=50,
+            pool_size=512,
+            budget_ticks=256 * 50 * 2,
+            eval_every_ticks=256 * 50 * 2,
+            val_trials=100,
+        )
+        return CeilingConfig(
+            scene=scene,
+            trials=trials,
+            val_trials=100,
+            levels=4,
+            quantile_starts=1024,
+            fine_grid_q=q,
+        )
 
 
 def scene_params(scene, overrides):
@@ -126,10 +147,19 @@ def parse_param(text: str):
 
 def rung_result(name, summary, wall, **extra):
     """The rung's record: name, success, the taxonomy as `failures`, and the rest."""
-    return {"name": name, "success_rate": summary["success_rate"], "success_ci95": summary["success_ci95"],
-            "failures": summary["taxonomy"], "trials": summary["trials"], "successes": summary["successes"],
-            "mean_ticks_to_goal": summary["mean_ticks_to_goal"], "eval_ticks": summary["eval_ticks"],
-            "memory": MEMORY[name], "wall_seconds": wall, **extra}
+    return {
+        "name": name,
+        "success_rate": summary["success_rate"],
+        "success_ci95": summary["success_ci95"],
+        "failures": summary["taxonomy"],
+        "trials": summary["trials"],
+        "successes": summary["successes"],
+        "mean_ticks_to_goal": summary["mean_ticks_to_goal"],
+        "eval_ticks": summary["eval_ticks"],
+        "memory": MEMORY[name],
+        "wall_seconds": wall,
+        **extra,
+    }
 
 
 def run_fine_grid_q(scene, params, cfg: CeilingConfig, key, starts, val_starts, seed, progress):
@@ -138,12 +168,26 @@ def run_fine_grid_q(scene, params, cfg: CeilingConfig, key, starts, val_starts, 
     grid = FG.FineGrid.from_quantiles(sample.obs.x, sample.obs.visible, cfg.levels)
     policy_of = lambda q: FG.FineGridQPolicy(grid=grid, q=q)  # noqa: E731
     validate = lambda pol: ev.evaluate(scene, params, val_starts, pol)["success_rate"]  # noqa: E731
-    q, log = QL.train(scene, params, lambda o: FG.fine_state(grid, o), grid.num_states, policy_of,
-                      cfg.fine_grid_q, k_train, validate, progress)
+    q, log = QL.train(
+        scene,
+        params,
+        lambda o: FG.fine_state(grid, o),
+        grid.num_states,
+        policy_of,
+        cfg.fine_grid_q,
+        k_train,
+        validate,
+        progress,
+    )
     summary = ev.evaluate(scene, params, starts, policy_of(q))
-    return summary, {"num_states": grid.num_states, "num_observed_states": grid.num_observed_states,
-                     "levels": cfg.levels, "cuts": np.asarray(grid.cuts).tolist(),
-                     "search_ticks": log["search_ticks"], "learning": log}
+    return summary, {
+        "num_states": grid.num_states,
+        "num_observed_states": grid.num_observed_states,
+        "levels": cfg.levels,
+        "cuts": np.asarray(grid.cuts).tolist(),
+        "search_ticks": log["search_ticks"],
+        "learning": log,
+    }
 
 
 def rung_key(seed: int, name: str):
@@ -151,23 +195,30 @@ def rung_key(seed: int, name: str):
     return jax.random.fold_in(jax.random.PRNGKey(seed), 100 + RUNGS.index(name))
 
 
-def rung_summary(name, scene, params, cfg: CeilingConfig, key, starts, val_starts, seed, progress=False):
+def rung_summary(
+    name, scene, params, cfg: CeilingConfig, key, starts, val_starts, seed, progress=False
+):
     """One rung on `starts`: (evaluation summary, extra record). `val_starts()` gives the
     validation starts (called by fine_grid_q only); `key` is `rung_key(seed, name)`."""
     if name == "oracle":
         return ev.evaluate(scene, params, starts, C.oracle_for_scene(scene, params, cfg.law)), {}
     if name in ("observation_controller", "observation_memoryless"):
-        pol = C.ObservationController.for_scene(scene, params, cfg.law, memory=name == "observation_controller")
+        pol = C.ObservationController.for_scene(
+            scene, params, cfg.law, memory=name == "observation_controller"
+        )
         return ev.evaluate(scene, params, starts, pol), {}
     if name == "repeat_forward":
-        return ev.evaluate(scene, params, starts, RepeatPrimitive(scene.primitive_names.index("forward"))), {}
+        return ev.evaluate(
+            scene, params, starts, RepeatPrimitive(scene.primitive_names.index("forward"))
+        ), {}
     if name == "fine_grid_q":
         return run_fine_grid_q(scene, params, cfg, key, starts, val_starts(), seed, progress)
     raise ParamError(f"unknown rung {name!r}; rungs are {', '.join(RUNGS)}")
 
 
-def run_rungs(cfg: CeilingConfig, seed: int, out: Path, fresh: bool = False, progress: bool = True,
-              only=RUNGS):
+def run_rungs(
+    cfg: CeilingConfig, seed: int, out: Path, fresh: bool = False, progress: bool = True, only=RUNGS
+):
     """Run (or reload) every rung (of `only`); each finished rung is written at once."""
     from experiments.table1 import starts_digest
 
@@ -193,15 +244,31 @@ def run_rungs(cfg: CeilingConfig, seed: int, out: Path, fresh: bool = False, pro
 
         def compute(name=name, key=key):
             t0 = time.perf_counter()
-            summary, extra = rung_summary(name, scene, params, cfg, key, starts_of("eval"),
-                                          lambda: starts_of("val"), seed, progress)
-            return {**rung_result(name, summary, time.perf_counter() - t0, **extra),
-                    "starts_digest": starts_of("digest")}
+            summary, extra = rung_summary(
+                name,
+                scene,
+                params,
+                cfg,
+                key,
+                starts_of("eval"),
+                lambda: starts_of("val"),
+                seed,
+                progress,
+            )
+            return {
+                **rung_result(name, summary, time.perf_counter() - t0, **extra),
+                "starts_digest": starts_of("digest"),
+            }
 
-        rung = load_or_run(out / "rungs" / f"{name}.json", {"rung": name, "cfg": cfg, "seed": seed}, compute, fresh)
+        rung = load_or_run(
+            out / "rungs" / f"{name}.json", {"rung": name, "cfg": cfg, "seed": seed}, compute, fresh
+        )
         if progress:
-            print(f"  {name:24s} {100 * rung['success_rate']:5.1f} %  {rung['failures']}  "
-                  f"({rung['wall_seconds']:.0f} s)", flush=True)
+            print(
+                f"  {name:24s} {100 * rung['success_rate']:5.1f} %  {rung['failures']}  "
+                f"({rung['wall_seconds']:.0f} s)",
+                flush=True,
+            )
         rungs.append(rung)
     return rungs
 
@@ -223,13 +290,25 @@ def ceiling_figure(rungs, path, title):
         ax1.text(100 * rr + 1.5, yy, f"{100 * rr:.1f} %", va="center", fontsize=9)
     styles = iter(["--", ":"])
     for label, value in PAPER_TABLE1.items():
-        ax1.axvline(100 * value, color="grey", ls=next(styles), lw=1, label=f"paper: {label} {100 * value:.1f} %")
+        ax1.axvline(
+            100 * value,
+            color="grey",
+            ls=next(styles),
+            lw=1,
+            label=f"paper: {label} {100 * value:.1f} %",
+        )
     ax1.set_xlim(0, 112)
     ax1.set_yticks(y, names)
     ax1.set_xlabel("success % (95% CI)")
     ax1.legend(loc="lower right", fontsize=7)
-    colours = {"goal": "#55a868", "ball_out": "#c44e52", "robot_out": "#dd8452", "timeout_loop": "#8172b3",
-               "timeout_stuck": "#937860", "timeout_other": "#8c8c8c"}
+    colours = {
+        "goal": "#55a868",
+        "ball_out": "#c44e52",
+        "robot_out": "#dd8452",
+        "timeout_loop": "#8172b3",
+        "timeout_stuck": "#937860",
+        "timeout_other": "#8c8c8c",
+    }
     left = np.zeros(len(rungs))
     for kind in TAXONOMY:
         share = np.array([(r["failures"].get(kind) or 0) / r["trials"] for r in rungs])
@@ -245,34 +324,67 @@ def ceiling_figure(rungs, path, title):
 
 
 def markdown(rungs, meta: str) -> str:
-    lines = ["| rung | success % (95% CI) | goal | ball_out | robot_out | timeout: loop / stuck / other | wall s |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| rung | success % (95% CI) | goal | ball_out | robot_out | timeout: loop / stuck / other | wall s |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in rungs:
         f = r["failures"]
         lo, hi = r["success_ci95"]
-        lines.append(f"| {r['name']} | {100 * r['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] | {f['goal']} | "
-                     f"{f['ball_out']} | {f['robot_out']} | {f['timeout']}: {f['timeout_loop']} / "
-                     f"{f['timeout_stuck']} / {f['timeout_other']} | {r['wall_seconds']:.0f} |")
+        lines.append(
+            f"| {r['name']} | {100 * r['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] | {f['goal']} | "
+            f"{f['ball_out']} | {f['robot_out']} | {f['timeout']}: {f['timeout_loop']} / "
+            f"{f['timeout_stuck']} / {f['timeout_other']} | {r['wall_seconds']:.0f} |"
+        )
     return "\n".join(lines) + f"\n\n{meta}\n"
 
 
 def main(argv=None):
     parser = base_parser("ceiling", __doc__.split("\n\n")[0])
-    parser.add_argument("--scene", default="paper", choices=CEILING_SCENES,
-                        help="scene engine: the oracle reads the true poses from the paper scene's world "
-                             "(robot_xy, theta, ball_xy), the observation controller its kinematics")
-    parser.add_argument("--trials", type=positive_int, default=None,
-                        help="evaluation trials per rung, the Table 1 starts (default 5000; 200 with --smoke)")
-    parser.add_argument("--levels", type=levels_type, default=None, help="fine grid: levels per feature (default 6; 4 with --smoke)")
-    parser.add_argument("--q-budget", type=positive_int, default=None, metavar="TICKS",
-                        help="fine grid Q-learning: most env-ticks of learning (default 150M; it may stop "
-                             "earlier when validation success stalls)")
-    parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a scene param (repeatable), e.g. --param walls=True "
-                             "--param ball_decay_period=1.0 --param camera.fov_deg=65")
-    parser.add_argument("--rungs", type=rungs_type, default=RUNGS,
-                        help="comma-separated rungs to run (for probes; results.json lists only these)")
-    parser.add_argument("--fresh", action="store_true", help="recompute rungs even if saved ones match")
+    parser.add_argument(
+        "--scene",
+        default="paper",
+        choices=CEILING_SCENES,
+        help="scene engine: the oracle reads the true poses from the paper scene's world "
+        "(robot_xy, theta, ball_xy), the observation controller its kinematics",
+    )
+    parser.add_argument(
+        "--trials",
+        type=positive_int,
+        default=None,
+        help="evaluation trials per rung, the Table 1 starts (default 5000; 200 with --smoke)",
+    )
+    parser.add_argument(
+        "--levels",
+        type=levels_type,
+        default=None,
+        help="fine grid: levels per feature (default 6; 4 with --smoke)",
+    )
+    parser.add_argument(
+        "--q-budget",
+        type=positive_int,
+        default=None,
+        metavar="TICKS",
+        help="fine grid Q-learning: most env-ticks of learning (default 150M; it may stop "
+        "earlier when validation success stalls)",
+    )
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scene param (repeatable), e.g. --param walls=True "
+        "--param ball_decay_period=1.0 --param camera.fov_deg=65",
+    )
+    parser.add_argument(
+        "--rungs",
+        type=rungs_type,
+        default=RUNGS,
+        help="comma-separated rungs to run (for probes; results.json lists only these)",
+    )
+    parser.add_argument(
+        "--fresh", action="store_true", help="recompute rungs even if saved ones match"
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress output")
     args = parser.parse_args(argv)
     started = time.perf_counter()
@@ -282,29 +394,49 @@ def main(argv=None):
     if args.levels is not None:
         cfg = dataclasses.replace(cfg, levels=args.levels)
     if args.q_budget is not None:
-        cfg = dataclasses.replace(cfg, fine_grid_q=cfg.fine_grid_q.replace(budget_ticks=args.q_budget))
+        cfg = dataclasses.replace(
+            cfg, fine_grid_q=cfg.fine_grid_q.replace(budget_ticks=args.q_budget)
+        )
     if args.param:
         cfg = dataclasses.replace(cfg, params=tuple(parse_param(p) for p in args.param))
-    scene_params(make_scene(cfg.scene), cfg.params)   # a bad --param fails here, before anything runs
+    scene_params(
+        make_scene(cfg.scene), cfg.params
+    )  # a bad --param fails here, before anything runs
     cfg.fine_grid_q.validate()
     rungs = run_rungs(cfg, args.seed, args.out, args.fresh, not args.no_progress, args.rungs)
     args.out.mkdir(parents=True, exist_ok=True)
     total = time.perf_counter() - started
-    payload = {"rungs": rungs, "config": cfg, "seed": args.seed, "smoke": args.smoke,
-               "budgets": {"trials": cfg.trials, "val_trials": cfg.val_trials,
-                           "fine_grid_q_budget_ticks": cfg.fine_grid_q.budget_ticks,
-                           "fine_grid_q_search_ticks": next((r["search_ticks"] for r in rungs
-                                                             if r["name"] == "fine_grid_q"), None),
-                           "trial_ticks": int(scene_params(make_scene(cfg.scene), cfg.params).trial_ticks)},
-               "wall_seconds": {r["name"]: r["wall_seconds"] for r in rungs},
-               "paper_table1": PAPER_TABLE1, "total_wall_seconds": total}
+    payload = {
+        "rungs": rungs,
+        "config": cfg,
+        "seed": args.seed,
+        "smoke": args.smoke,
+        "budgets": {
+            "trials": cfg.trials,
+            "val_trials": cfg.val_trials,
+            "fine_grid_q_budget_ticks": cfg.fine_grid_q.budget_ticks,
+            "fine_grid_q_search_ticks": next(
+                (r["search_ticks"] for r in rungs if r["name"] == "fine_grid_q"), None
+            ),
+            "trial_ticks": int(scene_params(make_scene(cfg.scene), cfg.params).trial_ticks),
+        },
+        "wall_seconds": {r["name"]: r["wall_seconds"] for r in rungs},
+        "paper_table1": PAPER_TABLE1,
+        "total_wall_seconds": total,
+    }
     path = finish(args.out, payload, started)
     meta = json.loads(path.read_text())
-    note = (f"Scene `{cfg.scene}`{' with ' + ', '.join(f'{k}={v}' for k, v in cfg.params) if cfg.params else ''}, "
-            f"seed {args.seed}, {cfg.trials} trials per rung, {total:.0f} s wall on {meta['device']['kind']} "
-            f"({meta['device']['cpu_count']} CPUs), commit {meta['commit']}.")
-    ceiling_figure(rungs, args.out / "ceiling.png", f"Ceiling ladder: scene {cfg.scene}, seed {args.seed}, "
-                   f"{cfg.trials} trials per rung, commit {meta['commit']}")
+    note = (
+        f"Scene `{cfg.scene}`{' with ' + ', '.join(f'{k}={v}' for k, v in cfg.params) if cfg.params else ''}, "
+        f"seed {args.seed}, {cfg.trials} trials per rung, {total:.0f} s wall on {meta['device']['kind']} "
+        f"({meta['device']['cpu_count']} CPUs), commit {meta['commit']}."
+    )
+    ceiling_figure(
+        rungs,
+        args.out / "ceiling.png",
+        f"Ceiling ladder: scene {cfg.scene}, seed {args.seed}, "
+        f"{cfg.trials} trials per rung, commit {meta['commit']}",
+    )
     (args.out / "ceiling.md").write_text(markdown(rungs, note))
     print((args.out / "ceiling.md").read_text())
     print(f"wrote {path}")

@@ -5,6 +5,7 @@ trials and the number of states (Fig. 13); then the final greedy policy over 500
 evaluation trials of the shared harness, and the state space in (ball size x1,
 goal size x3) with ball and goal centred and the goal frontal, x2 = x4 = x5 = 0 (Fig. 14).
 """
+
 from __future__ import annotations
 
 import time
@@ -15,64 +16,138 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from experiments.common import base_parser, finish, nonneg_int, positive_float, positive_int, run_cli
+from experiments.common import (
+    base_parser,
+    finish,
+    nonneg_int,
+    positive_float,
+    positive_int,
+    run_cli,
+)
 from sensorseg_jax.learning.evaluation import evaluate, make_starts
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.plotting.states import state_map_figure
-from sensorseg_jax.scenes import BALL_OUT, EVENT_NAMES, GOAL, ROBOT_OUT, TIMEOUT, make_scene, scene_names
+from sensorseg_jax.scenes import (
+    BALL_OUT,
+    EVENT_NAMES,
+    GOAL,
+    ROBOT_OUT,
+    TIMEOUT,
+    make_scene,
+    scene_names,
+)
 from sensorseg_jax.sensing.obs import Obs
 
 NAME = "fig13_incremental"
 FOV_DEG = 65.0  # the method 2 section: "its narrow angle of view (65 deg)"
 
 
-def add_common_args(parser, trials: int, data_capacity: int = 6144, region_capacity: int = 64,
-                    eval_trials: int = 5000, explore_eval_trials: int = 1000):
+def add_common_args(
+    parser,
+    trials: int,
+    data_capacity: int = 6144,
+    region_capacity: int = 64,
+    eval_trials: int = 5000,
+    explore_eval_trials: int = 1000,
+):
     parser.add_argument("--scene", default="paper", choices=scene_names(), help="scene engine")
     parser.add_argument("--trials", type=positive_int, default=trials, help="learning trials")
-    parser.add_argument("--eval-trials", type=positive_int, default=eval_trials, help="trials of the final greedy policy")
-    parser.add_argument("--data-capacity", type=positive_int, default=data_capacity, help="data slots (static)")
-    parser.add_argument("--region-capacity", type=positive_int, default=region_capacity, help="state slots (static)")
+    parser.add_argument(
+        "--eval-trials",
+        type=positive_int,
+        default=eval_trials,
+        help="trials of the final greedy policy",
+    )
+    parser.add_argument(
+        "--data-capacity", type=positive_int, default=data_capacity, help="data slots (static)"
+    )
+    parser.add_argument(
+        "--region-capacity", type=positive_int, default=region_capacity, help="state slots (static)"
+    )
     add_method2_args(parser)
-    parser.add_argument("--chunk", type=positive_int, default=10, help="trials per jitted call (progress bar)")
-    parser.add_argument("--explore-eval-trials", type=nonneg_int, default=explore_eval_trials,
-                        help="trials of the final policy with the learner's 10 %% random actions (0: skip)")
-    parser.add_argument("--diag-trials", type=nonneg_int, default=500,
-                        help="greedy trials traced tick by tick for the time-out diagnosis (0: skip)")
+    parser.add_argument(
+        "--chunk", type=positive_int, default=10, help="trials per jitted call (progress bar)"
+    )
+    parser.add_argument(
+        "--explore-eval-trials",
+        type=nonneg_int,
+        default=explore_eval_trials,
+        help="trials of the final policy with the learner's 10 %% random actions (0: skip)",
+    )
+    parser.add_argument(
+        "--diag-trials",
+        type=nonneg_int,
+        default=500,
+        help="greedy trials traced tick by tick for the time-out diagnosis (0: skip)",
+    )
     return parser
 
 
 def add_method2_args(parser):
     """The readings of method 2 that the experiments expose (defaults: Method2Config, FOV_DEG)."""
     d = m2.Method2Config
-    parser.add_argument("--fov", type=positive_float, default=FOV_DEG,
-                        help="camera's horizontal visual angle in degrees: 65 is the method 2 section's "
-                             "'narrow angle of view (65 deg)'; 36 (method 1's Simulation II) is the ablation")
-    parser.add_argument("--action-set", default=d.action_set, choices=m2.ACTION_SETS,
-                        help="the actions: 'primitives' = the 8 primitives, each repeated until the state "
-                             "changes; 'goal' adds Eq. (3) with s_d = the view before a goal; 'targets' = "
-                             "Eq. (3) with s_d = another state's centroid (sensorseg_jax.methods.method2)")
-    parser.add_argument("--reward-on", default=d.reward_on, choices=m2.REWARD_ON,
-                        help="where the paper's '-0.1 otherwise' is paid: every action ('action'), only "
-                             "at a failure, ball or robot out ('failure'), or at failures and time-outs "
-                             "('failure_timeout'); a goal always pays 1")
-    parser.add_argument("--failure-value", default=d.failure_value, choices=m2.FAILURE_VALUES,
-                        help="Q target of the action that ended in a failure: -0.1 once ('once') or "
-                             "-0.1 for ever, -0.1 / (1 - gamma) ('forever')")
-    parser.add_argument("--outcome-label", default=d.outcome_label, choices=m2.OUTCOME_LABELS,
-                        help="policy B's 'desirable or undesirable result' of an action: whether that action "
-                             "itself ended in the goal ('action'), whether its trial did ('trial'), or whether "
-                             "it led to a state of higher value max_a Q, or the goal ('value')")
-    parser.add_argument("--gamma", type=float, default=d.gamma, help="discount factor of Q-learning")
-    parser.add_argument("--max-action-ticks", type=positive_int, default=d.max_action_ticks,
-                        help="cap on one action's length in ticks (an action lasts until the state "
-                             "changes, or this many ticks); 500 = a whole trial, i.e. no cap")
-    parser.add_argument("--tie-break", default=d.tie_break, choices=m2.TIE_BREAKS,
-                        help="greedy choice among actions of equal Q (e.g. the untried ones, Q = 0): a "
-                             "random one, or the first in index order (forward first)")
-    parser.add_argument("--q-init", default=d.q_init, choices=m2.Q_INITS,
-                        help="Q of a state-action before any update: 0 ('zero'), or the value of the "
-                             "paper's '-0.1 otherwise' for ever, -0.1 / (1 - gamma) ('otherwise')")
+    parser.add_argument(
+        "--fov",
+        type=positive_float,
+        default=FOV_DEG,
+        help="camera's horizontal visual angle in degrees: 65 is the method 2 section's "
+        "'narrow angle of view (65 deg)'; 36 (method 1's Simulation II) is the ablation",
+    )
+    parser.add_argument(
+        "--action-set",
+        default=d.action_set,
+        choices=m2.ACTION_SETS,
+        help="the actions: 'primitives' = the 8 primitives, each repeated until the state "
+        "changes; 'goal' adds Eq. (3) with s_d = the view before a goal; 'targets' = "
+        "Eq. (3) with s_d = another state's centroid (sensorseg_jax.methods.method2)",
+    )
+    parser.add_argument(
+        "--reward-on",
+        default=d.reward_on,
+        choices=m2.REWARD_ON,
+        help="where the paper's '-0.1 otherwise' is paid: every action ('action'), only "
+        "at a failure, ball or robot out ('failure'), or at failures and time-outs "
+        "('failure_timeout'); a goal always pays 1",
+    )
+    parser.add_argument(
+        "--failure-value",
+        default=d.failure_value,
+        choices=m2.FAILURE_VALUES,
+        help="Q target of the action that ended in a failure: -0.1 once ('once') or "
+        "-0.1 for ever, -0.1 / (1 - gamma) ('forever')",
+    )
+    parser.add_argument(
+        "--outcome-label",
+        default=d.outcome_label,
+        choices=m2.OUTCOME_LABELS,
+        help="policy B's 'desirable or undesirable result' of an action: whether that action "
+        "itself ended in the goal ('action'), whether its trial did ('trial'), or whether "
+        "it led to a state of higher value max_a Q, or the goal ('value')",
+    )
+    parser.add_argument(
+        "--gamma", type=float, default=d.gamma, help="discount factor of Q-learning"
+    )
+    parser.add_argument(
+        "--max-action-ticks",
+        type=positive_int,
+        default=d.max_action_ticks,
+        help="cap on one action's length in ticks (an action lasts until the state "
+        "changes, or this many ticks); 500 = a whole trial, i.e. no cap",
+    )
+    parser.add_argument(
+        "--tie-break",
+        default=d.tie_break,
+        choices=m2.TIE_BREAKS,
+        help="greedy choice among actions of equal Q (e.g. the untried ones, Q = 0): a "
+        "random one, or the first in index order (forward first)",
+    )
+    parser.add_argument(
+        "--q-init",
+        default=d.q_init,
+        choices=m2.Q_INITS,
+        help="Q of a state-action before any update: 0 ('zero'), or the value of the "
+        "paper's '-0.1 otherwise' for ever, -0.1 / (1 - gamma) ('otherwise')",
+    )
     return parser
 
 
@@ -90,14 +165,25 @@ def scene_with_fov(name: str, fov: float, **kwargs):
 
 
 def build_config(args) -> m2.Method2Config:
-    cfg = m2.Method2Config(num_trials=args.trials, action_set=args.action_set,
-                           data_capacity=args.data_capacity, region_capacity=args.region_capacity,
-                           reward_on=args.reward_on, failure_value=args.failure_value, gamma=args.gamma,
-                           max_action_ticks=args.max_action_ticks, outcome_label=args.outcome_label,
-                           tie_break=args.tie_break, q_init=args.q_init)
+    cfg = m2.Method2Config(
+        num_trials=args.trials,
+        action_set=args.action_set,
+        data_capacity=args.data_capacity,
+        region_capacity=args.region_capacity,
+        reward_on=args.reward_on,
+        failure_value=args.failure_value,
+        gamma=args.gamma,
+        max_action_ticks=args.max_action_ticks,
+        outcome_label=args.outcome_label,
+        tie_break=args.tie_break,
+        q_init=args.q_init,
+    )
     if args.smoke:
-        cfg = cfg.replace(data_capacity=min(args.data_capacity, 512), region_capacity=min(args.region_capacity, 16),
-                          max_splits=4)
+        cfg = cfg.replace(
+            data_capacity=min(args.data_capacity, 512),
+            region_capacity=min(args.region_capacity, 16),
+            max_splits=4,
+        )
     return cfg.validate()
 
 
@@ -110,8 +196,9 @@ def smoke_overrides(args):
     return args
 
 
-def train_with_progress(trainer: m2.Trainer, key, num_trials: int, chunk: int, desc: str,
-                        snapshot_at: int | None = None):
+def train_with_progress(
+    trainer: m2.Trainer, key, num_trials: int, chunk: int, desc: str, snapshot_at: int | None = None
+):
     """Run the learner in jitted chunks of trials under a tqdm bar.
 
     Returns (learner, metrics as numpy arrays over all trials, learner after
@@ -130,8 +217,11 @@ def train_with_progress(trainer: m2.Trainer, key, num_trials: int, chunk: int, d
             if hi == snapshot_at:
                 snapshot = learner
             bar.update(hi - lo)
-            bar.set_postfix(states=int(parts[-1].num_states[-1]), data=int(parts[-1].num_data[-1]),
-                            goals=int(sum(int(p.success.sum()) for p in parts)))
+            bar.set_postfix(
+                states=int(parts[-1].num_states[-1]),
+                data=int(parts[-1].num_data[-1]),
+                goals=int(sum(int(p.success.sum()) for p in parts)),
+            )
     metrics = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
     return learner, metrics, snapshot
 
@@ -161,7 +251,10 @@ def headline(success, window=HEADLINE_WINDOW) -> dict:
     if hi > n:
         lo, hi = max(n - (hi - lo), 0), n
     rate = last20_rate(success)
-    return {"success_last20_mean": float(rate[lo:hi].mean()) if hi > lo else None, "trials": [lo + 1, hi]}
+    return {
+        "success_last20_mean": float(rate[lo:hi].mean()) if hi > lo else None,
+        "trials": [lo + 1, hi],
+    }
 
 
 def learning_ends(events) -> dict:
@@ -187,29 +280,50 @@ def per_trial_payload(metrics) -> dict:
         "num_data": int(metrics.num_data[-1]),
         "search_ticks": int(metrics.ticks.sum()),
         "learning_successes": int(metrics.success.sum()),
-        "splits": {"policy_a": int(metrics.splits_a.sum()), "policy_b": int(metrics.splits_b.sum()),
-                   "refused": int(metrics.refused.sum())},
+        "splits": {
+            "policy_a": int(metrics.splits_a.sum()),
+            "policy_b": int(metrics.splits_b.sum()),
+            "refused": int(metrics.refused.sum()),
+        },
     }
 
 
-def plot_learning(path: Path, metrics, title: str, change_trial: int | None = None,
-                  greedy: float | None = None, greedy_trials: int | None = None) -> None:
+def plot_learning(
+    path: Path,
+    metrics,
+    title: str,
+    change_trial: int | None = None,
+    greedy: float | None = None,
+    greedy_trials: int | None = None,
+) -> None:
     """Fig. 13 / 15: success rate in the last 20 trials while learning (10 % random actions) and
     the number of states; `greedy`: the final greedy policy's success, drawn at the right end."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     trials = np.arange(1, len(metrics.success) + 1)
     fig, ax = plt.subplots(figsize=(7.5, 4.0))
-    ax.plot(trials, last20_rate(metrics.success), color="tab:blue", lw=1.0,
-            label="success rate, last 20 trials (learning, 10 % random)")
+    ax.plot(
+        trials,
+        last20_rate(metrics.success),
+        color="tab:blue",
+        lw=1.0,
+        label="success rate, last 20 trials (learning, 10 % random)",
+    )
     ax.set_xlabel("trial")
     ax.set_ylabel("success rate in the last 20 trials", color="tab:blue")
     ax.set_ylim(0, 1)
     if greedy is not None:
-        ax.axhline(greedy, color="tab:green", ls=":", lw=1.5,
-                   label=f"final greedy policy: {greedy:.1%}" + (f" of {greedy_trials} trials" if greedy_trials else ""))
+        ax.axhline(
+            greedy,
+            color="tab:green",
+            ls=":",
+            lw=1.5,
+            label=f"final greedy policy: {greedy:.1%}"
+            + (f" of {greedy_trials} trials" if greedy_trials else ""),
+        )
     ax.legend(loc="upper left", fontsize=8)
     ax2 = ax.twinx()
     ax2.plot(trials, metrics.num_states, color="tab:red", lw=1.5, label="number of states")
@@ -253,8 +367,13 @@ def state_slice(policy: m2.Method2Policy, scene, n1: int = 136, n3: int = 121):
 
     states, prims, actions = jax.jit(jax.vmap(one))(obs)
     shape = (x3.size, x1.size)
-    return x1, x3, np.asarray(states).reshape(shape), np.asarray(prims).reshape(shape), \
-        np.asarray(actions).reshape(shape)
+    return (
+        x1,
+        x3,
+        np.asarray(states).reshape(shape),
+        np.asarray(prims).reshape(shape),
+        np.asarray(actions).reshape(shape),
+    )
 
 
 def plot_state_slice(path: Path, policy: m2.Method2Policy, scene, title: str) -> dict:
@@ -269,12 +388,24 @@ def plot_state_slice(path: Path, policy: m2.Method2Policy, scene, title: str) ->
         texts[k] = f"{k}\n" + (p if R <= a < R + M else (f"{p}*" if a == R + M else f"{p}>{a}"))
     # Representatives near the slice (ball and goal roughly centred, goal roughly frontal).
     z = np.asarray(policy.data.s)
-    near = np.asarray(policy.data.valid & policy.data.observed) & (np.abs(z[:, 1]) < 0.05) \
-        & (np.abs(z[:, 3]) < 0.05) & (np.abs(z[:, 4]) < 0.1)
+    near = (
+        np.asarray(policy.data.valid & policy.data.observed)
+        & (np.abs(z[:, 1]) < 0.05)
+        & (np.abs(z[:, 3]) < 0.05)
+        & (np.abs(z[:, 4]) < 0.1)
+    )
     scale = np.asarray(scene.feature_scale)
-    info = state_map_figure(x1, x3, states, texts, path, title, scene.feature_names[0] + " [px]",
-                            scene.feature_names[2] + " [px]",
-                            points=(z[near, 0] * scale[0], z[near, 2] * scale[2], "representatives near the slice"))
+    info = state_map_figure(
+        x1,
+        x3,
+        states,
+        texts,
+        path,
+        title,
+        scene.feature_names[0] + " [px]",
+        scene.feature_names[2] + " [px]",
+        points=(z[near, 0] * scale[0], z[near, 2] * scale[2], "representatives near the slice"),
+    )
     return {**info, "representatives_near_slice": int(near.sum())}
 
 
@@ -313,7 +444,7 @@ def trace_policy(scene, params, starts, policy, seed: int = 0):
 def _period(seq, max_period: int = 6, reps: int = 3):
     """Smallest p <= max_period with the last reps * p items of seq repeating with period p, else None."""
     for p in range(1, max_period + 1):
-        tail = seq[-reps * p:]
+        tail = seq[-reps * p :]
         if len(tail) == reps * p and all(tail[k] == tail[k - p] for k in range(p, len(tail))):
             return p
     return None
@@ -336,7 +467,11 @@ def timeout_diagnosis(scene, params, policy, num_trials: int, seed: int, top: in
     R, M = policy.target_ok.shape[0], policy.num_primitives
 
     def action_name(a, p):
-        return names[p] if R <= a < R + M else (f"{names[p]} (Eq. 3, goal view)" if a == R + M else f"to state {a}")
+        return (
+            names[p]
+            if R <= a < R + M
+            else (f"{names[p]} (Eq. 3, goal view)" if a == R + M else f"to state {a}")
+        )
 
     periods, loops, lengths, in_view, n_states = {}, {}, [], [], []
     for i in timed_out:
@@ -356,11 +491,15 @@ def timeout_diagnosis(scene, params, policy, num_trials: int, seed: int, top: in
     n = max(len(timed_out), 1)
     cyc = sum(v for k, v in periods.items() if k != "wander")
     return {
-        "trials": int(num_trials), "timeouts": int(len(timed_out)),
-        "cycle_share": cyc / n, "period_counts": dict(sorted(periods.items())),
+        "trials": int(num_trials),
+        "timeouts": int(len(timed_out)),
+        "cycle_share": cyc / n,
+        "period_counts": dict(sorted(periods.items())),
         "mean_states_in_second_half": float(np.mean(n_states)) if n_states else None,
         "ticks_per_action_in_cycles": float(np.mean(lengths)) if lengths else None,
-        "share_of_cycle_ticks_with_ball_and_goal_in_view": float(np.mean(in_view)) if in_view else None,
+        "share_of_cycle_ticks_with_ball_and_goal_in_view": float(np.mean(in_view))
+        if in_view
+        else None,
         "commonest_cycles": sorted(loops.items(), key=lambda kv: -kv[1])[:top],
     }
 
@@ -373,21 +512,33 @@ def q_table_summary(learner: m2.Learner, cfg: m2.Method2Config, scene) -> dict:
     (docs/results.md, "Method 2's readings, measured": q_init)."""
     R, M = cfg.region_capacity, scene.num_primitives
     names = list(scene.primitive_names) + ["approach (Eq. 3)"]
-    Q = np.asarray(learner.Q)[:, R:R + M + 1]
+    Q = np.asarray(learner.Q)[:, R : R + M + 1]
     d = learner.data
     valid, region, observed = (np.asarray(a) for a in (d.valid, d.region, d.observed))
     states = []
     for r in range(int(learner.num_regions)):
         mine = valid & (region == r)
         seen = int((mine & observed).sum())
-        q = Q[r] if seen else Q[r, :M]   # the approach needs ball and goal in view
-        states.append({"state": r, "data": int(mine.sum()), "observed_data": seen,
-                       "q": [round(float(v), 4) for v in Q[r]], "best": names[int(np.argmax(q))],
-                       "best_q": float(q.max()), "spread": float(q.max() - q.min())})
+        q = Q[r] if seen else Q[r, :M]  # the approach needs ball and goal in view
+        states.append(
+            {
+                "state": r,
+                "data": int(mine.sum()),
+                "observed_data": seen,
+                "q": [round(float(v), 4) for v in Q[r]],
+                "best": names[int(np.argmax(q))],
+                "best_q": float(q.max()),
+                "spread": float(q.max() - q.min()),
+            }
+        )
     spreads = [st["spread"] for st in states]
-    return {"actions": names, "initial_q": float(m2.initial_q(cfg)), "states": states,
-            "median_spread": float(np.median(spreads)) if spreads else None,
-            "states_with_best_q_above_minus_0.5": int(sum(st["best_q"] > -0.5 for st in states))}
+    return {
+        "actions": names,
+        "initial_q": float(m2.initial_q(cfg)),
+        "states": states,
+        "median_spread": float(np.median(spreads)) if spreads else None,
+        "states_with_best_q_above_minus_0.5": int(sum(st["best_q"] > -0.5 for st in states)),
+    }
 
 
 def main(argv=None) -> dict:
@@ -398,12 +549,15 @@ def main(argv=None) -> dict:
     cfg = build_config(args)
     trainer = m2.make_trainer(cfg, scene, params)
     t0 = time.perf_counter()
-    learner, metrics, _ = train_with_progress(trainer, jax.random.PRNGKey(args.seed), args.trials,
-                                              args.chunk, "method 2")
+    learner, metrics, _ = train_with_progress(
+        trainer, jax.random.PRNGKey(args.seed), args.trials, args.chunk, "method 2"
+    )
     train_wall = time.perf_counter() - t0
     capacity = m2.check_capacity(cfg, metrics)
     ev = evaluate_policy(scene, params, learner, cfg, args.eval_trials, args.seed + 1)
-    ev_x = evaluate_policy(scene, params, learner, cfg, args.explore_eval_trials, args.seed + 1, cfg.explore)
+    ev_x = evaluate_policy(
+        scene, params, learner, cfg, args.explore_eval_trials, args.seed + 1, cfg.explore
+    )
     policy = m2.Method2Policy.from_learner(learner, scene, cfg)
     t0 = time.perf_counter()
     diag = timeout_diagnosis(scene, params, policy, args.diag_trials, args.seed + 1)
@@ -412,30 +566,60 @@ def main(argv=None) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     payload = per_trial_payload(metrics)
-    plot_learning(out / "fig13.png", metrics,
-                  f"Method 2 on the {args.scene} scene ({args.fov:g} deg camera): success in the last 20 "
-                  "trials and states", greedy=ev["success_rate"], greedy_trials=ev["trials"])
-    slice_info = plot_state_slice(out / "fig14.png", policy, scene,
-                                  f"Method 2 states after {args.trials} trials, x2 = x4 = x5 = 0\n"
-                                  "label: state id, greedy primitive (* = by Eq. (3), goal approach)")
-    payload.update({
-        "success_rate": ev["success_rate"], "success_ci95": ev["success_ci95"], "eval": ev,
-        "success_rate_with_exploration": ev_x and ev_x["success_rate"], "eval_with_exploration": ev_x,
-        "goal_views_seen": float(learner.goal_count), "fig14": slice_info, "capacity": capacity,
-        "timeout_diagnosis": diag, "q_table": q_table_summary(learner, cfg, scene), "fov_deg": args.fov,
-        "scene": args.scene, "seed": args.seed, "smoke": args.smoke, "config": cfg, "params": params,
-        "train_wall_seconds": train_wall, "diagnosis_wall_seconds": diag_wall,
-        "figures": ["fig13.png", "fig14.png"],
-    })
+    plot_learning(
+        out / "fig13.png",
+        metrics,
+        f"Method 2 on the {args.scene} scene ({args.fov:g} deg camera): success in the last 20 "
+        "trials and states",
+        greedy=ev["success_rate"],
+        greedy_trials=ev["trials"],
+    )
+    slice_info = plot_state_slice(
+        out / "fig14.png",
+        policy,
+        scene,
+        f"Method 2 states after {args.trials} trials, x2 = x4 = x5 = 0\n"
+        "label: state id, greedy primitive (* = by Eq. (3), goal approach)",
+    )
+    payload.update(
+        {
+            "success_rate": ev["success_rate"],
+            "success_ci95": ev["success_ci95"],
+            "eval": ev,
+            "success_rate_with_exploration": ev_x and ev_x["success_rate"],
+            "eval_with_exploration": ev_x,
+            "goal_views_seen": float(learner.goal_count),
+            "fig14": slice_info,
+            "capacity": capacity,
+            "timeout_diagnosis": diag,
+            "q_table": q_table_summary(learner, cfg, scene),
+            "fov_deg": args.fov,
+            "scene": args.scene,
+            "seed": args.seed,
+            "smoke": args.smoke,
+            "config": cfg,
+            "params": params,
+            "train_wall_seconds": train_wall,
+            "diagnosis_wall_seconds": diag_wall,
+            "figures": ["fig13.png", "fig14.png"],
+        }
+    )
     path = finish(out, payload, started)
-    print(f"method 2, {args.trials} trials on {args.scene} ({args.fov:g} deg): success in the last 20 trials "
-          f"{payload['headline']['success_last20_mean']:.3f} (mean over trials {payload['headline']['trials']}); "
-          f"{payload['learning_successes']} goals while "
-          f"learning, {payload['final_num_states']} states ({payload['final_num_observed_states']} with ball "
-          f"and goal in view), {payload['num_data']} data, {payload['search_ticks']} ticks; greedy policy "
-          f"success {ev['success_rate']:.3f} over {ev['trials']} trials"
-          + (f" ({ev_x['success_rate']:.3f} over {ev_x['trials']} with the learner's {cfg.explore:.0%} random "
-             "actions)" if ev_x else "") + f" -> {path}")
+    print(
+        f"method 2, {args.trials} trials on {args.scene} ({args.fov:g} deg): success in the last 20 trials "
+        f"{payload['headline']['success_last20_mean']:.3f} (mean over trials {payload['headline']['trials']}); "
+        f"{payload['learning_successes']} goals while "
+        f"learning, {payload['final_num_states']} states ({payload['final_num_observed_states']} with ball "
+        f"and goal in view), {payload['num_data']} data, {payload['search_ticks']} ticks; greedy policy "
+        f"success {ev['success_rate']:.3f} over {ev['trials']} trials"
+        + (
+            f" ({ev_x['success_rate']:.3f} over {ev_x['trials']} with the learner's {cfg.explore:.0%} random "
+            "actions)"
+            if ev_x
+            else ""
+        )
+        + f" -> {path}"
+    )
     return payload
 
 

@@ -9,6 +9,7 @@ over --eval-trials starts with the failure counts, the states, and the time-out
 diagnosis (`fig13_incremental.timeout_diagnosis`). Variants already in OUT/results.json
 with the same settings are kept (--fresh recomputes).
 """
+
 from __future__ import annotations
 
 import json
@@ -50,20 +51,29 @@ VARIANTS = {
 
 def world(params, changes: dict):
     """Scene params with the probe's --world NAME=VALUE overrides (the Table 1 world readings)."""
-    typed = {k: (v.lower() == "true" if isinstance(getattr(params, k), (bool, np.bool_)) else float(v))
-             for k, v in changes.items()}
+    typed = {
+        k: (v.lower() == "true" if isinstance(getattr(params, k), (bool, np.bool_)) else float(v))
+        for k, v in changes.items()
+    }
     return params.replace(**typed).validate()
 
 
-def run_variant(flags, trials: int, eval_trials: int, diag_trials: int, seed: int, changes: dict) -> dict:
+def run_variant(
+    flags, trials: int, eval_trials: int, diag_trials: int, seed: int, changes: dict
+) -> dict:
     parser = f13.add_common_args(base_parser("fig13_incremental", ""), trials=trials)
     args = parser.parse_args(flags + ["--trials", str(trials), "--seed", str(seed)])
     scene, params = f13.scene_with_fov(args.scene, args.fov)
     params = world(params, changes)
     cfg = f13.build_config(args)
     t0 = time.perf_counter()
-    learner, metrics, _ = f13.train_with_progress(m2.make_trainer(cfg, scene, params), jax.random.PRNGKey(seed),
-                                                  trials, args.chunk, " ".join(flags) or "base")
+    learner, metrics, _ = f13.train_with_progress(
+        m2.make_trainer(cfg, scene, params),
+        jax.random.PRNGKey(seed),
+        trials,
+        args.chunk,
+        " ".join(flags) or "base",
+    )
     train_wall = time.perf_counter() - t0
     ev = f13.evaluate_policy(scene, params, learner, cfg, eval_trials, seed + 1)
     ev_x = f13.evaluate_policy(scene, params, learner, cfg, eval_trials // 2, seed + 1, cfg.explore)
@@ -71,26 +81,59 @@ def run_variant(flags, trials: int, eval_trials: int, diag_trials: int, seed: in
     diag = f13.timeout_diagnosis(scene, params, policy, diag_trials, seed + 1)
     l20 = f13.last20(metrics.success) / 20.0
     tail = min(110, trials)
-    return {"flags": flags, "trials": trials, "seed": seed, "world": changes,
-            "success_last20_tail_mean": float(l20[-tail:].mean()), "tail_trials": tail,
-            "success_last20_max": float(l20.max()), "learning_success": float(metrics.success.mean()),
-            "learning_ends_last": f13.learning_ends(metrics.event[-tail:]),
-            "success_rate": ev["success_rate"], "eval": ev, "timeout_diagnosis": diag,
-            "success_rate_with_exploration": ev_x and ev_x["success_rate"], "eval_with_exploration": ev_x,
-            "final_num_states": int(metrics.num_states[-1]), "num_data": int(metrics.num_data[-1]),
-            "train_wall_seconds": train_wall, "wall_seconds": time.perf_counter() - t0}
+    return {
+        "flags": flags,
+        "trials": trials,
+        "seed": seed,
+        "world": changes,
+        "success_last20_tail_mean": float(l20[-tail:].mean()),
+        "tail_trials": tail,
+        "success_last20_max": float(l20.max()),
+        "learning_success": float(metrics.success.mean()),
+        "learning_ends_last": f13.learning_ends(metrics.event[-tail:]),
+        "success_rate": ev["success_rate"],
+        "eval": ev,
+        "timeout_diagnosis": diag,
+        "success_rate_with_exploration": ev_x and ev_x["success_rate"],
+        "eval_with_exploration": ev_x,
+        "final_num_states": int(metrics.num_states[-1]),
+        "num_data": int(metrics.num_data[-1]),
+        "train_wall_seconds": train_wall,
+        "wall_seconds": time.perf_counter() - t0,
+    }
 
 
 def main(argv=None) -> dict:
     parser = base_parser(NAME, __doc__.splitlines()[0])
-    parser.add_argument("--trials", type=positive_int, default=600, help="learning trials per variant")
-    parser.add_argument("--eval-trials", type=positive_int, default=1000, help="greedy evaluation trials per variant")
-    parser.add_argument("--diag-trials", type=nonneg_int, default=300, help="traced greedy trials for the time-out diagnosis")
-    parser.add_argument("--only", nargs="*", default=None, choices=list(VARIANTS), help="variants to run")
-    parser.add_argument("--fresh", action="store_true", help="recompute variants already in results.json")
-    parser.add_argument("--world", nargs="*", default=[], metavar="NAME=VALUE",
-                        help="scene param overrides for every variant (e.g. ball_decay_period=1.0 walls=true); "
-                             "variants are stored under NAME@overrides")
+    parser.add_argument(
+        "--trials", type=positive_int, default=600, help="learning trials per variant"
+    )
+    parser.add_argument(
+        "--eval-trials",
+        type=positive_int,
+        default=1000,
+        help="greedy evaluation trials per variant",
+    )
+    parser.add_argument(
+        "--diag-trials",
+        type=nonneg_int,
+        default=300,
+        help="traced greedy trials for the time-out diagnosis",
+    )
+    parser.add_argument(
+        "--only", nargs="*", default=None, choices=list(VARIANTS), help="variants to run"
+    )
+    parser.add_argument(
+        "--fresh", action="store_true", help="recompute variants already in results.json"
+    )
+    parser.add_argument(
+        "--world",
+        nargs="*",
+        default=[],
+        metavar="NAME=VALUE",
+        help="scene param overrides for every variant (e.g. ball_decay_period=1.0 walls=true); "
+        "variants are stored under NAME@overrides",
+    )
     args = parser.parse_args(argv)
     changes = dict(kv.split("=", 1) for kv in args.world)
     suffix = ("@" + ",".join(args.world)) if args.world else ""
@@ -106,20 +149,33 @@ def main(argv=None) -> dict:
         if args.seed:
             name += f"#seed{args.seed}"
         prev = done.get(name)
-        if (not args.fresh and prev and prev["flags"] == flags and prev["trials"] == args.trials
-                and prev["seed"] == args.seed and prev["eval"]["trials"] == args.eval_trials):
+        if (
+            not args.fresh
+            and prev
+            and prev["flags"] == flags
+            and prev["trials"] == args.trials
+            and prev["seed"] == args.seed
+            and prev["eval"]["trials"] == args.eval_trials
+        ):
             continue
-        done[name] = run_variant(flags, args.trials, args.eval_trials, args.diag_trials, args.seed, changes)
+        done[name] = run_variant(
+            flags, args.trials, args.eval_trials, args.diag_trials, args.seed, changes
+        )
         r = done[name]
-        print(f"{name}: last20 tail {r['success_last20_tail_mean']:.3f}, greedy {r['success_rate']:.3f} "
-              f"(with 10 % random actions {r.get('success_rate_with_exploration')}) "
-              f"learning ends {r.get('learning_ends_last')} "
-              f"{r['eval']['failures']}, states {r['final_num_states']}, diag "
-              f"{r['timeout_diagnosis'] and r['timeout_diagnosis']['period_counts']}", flush=True)
+        print(
+            f"{name}: last20 tail {r['success_last20_tail_mean']:.3f}, greedy {r['success_rate']:.3f} "
+            f"(with 10 % random actions {r.get('success_rate_with_exploration')}) "
+            f"learning ends {r.get('learning_ends_last')} "
+            f"{r['eval']['failures']}, states {r['final_num_states']}, diag "
+            f"{r['timeout_diagnosis'] and r['timeout_diagnosis']['period_counts']}",
+            flush=True,
+        )
         finish(out, {"variants": done, "smoke": args.smoke}, started)
     for name, r in done.items():
-        print(f"{name:40s} last20 {r['success_last20_tail_mean']:.3f} greedy {r['success_rate']:.3f} "
-              f"states {r['final_num_states']:3d}")
+        print(
+            f"{name:40s} last20 {r['success_last20_tail_mean']:.3f} greedy {r['success_rate']:.3f} "
+            f"states {r['final_num_states']:3d}"
+        )
     return {"variants": done}
 
 

@@ -12,6 +12,7 @@ Each world's rows are saved under DIR/parts/ as they finish; a rerun resumes.
 Writes results.json (`readings`: one entry per alternative, with each row's success,
 failure taxonomy, states and search ticks), readings.md and readings.png.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -19,7 +20,6 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 from experiments import table1 as T1
 from experiments.common import base_parser, finish, positive_int, run_cli
@@ -32,8 +32,10 @@ from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene
 
 # (reading, alternative, Table1Config.world overrides) that rebuild every row.
-WORLDS = (("ball friction's unit", "x0.8 per second", {"ball_decay_period": 1.0}),
-          ("field boundary", "walls", {"walls": True}))
+WORLDS = (
+    ("ball friction's unit", "x0.8 per second", {"ball_decay_period": 1.0}),
+    ("field boundary", "walls", {"walls": True}),
+)
 TRIAL_LIMITS = (250, 1000)
 EPSILON = 0.1
 
@@ -60,20 +62,42 @@ def build_rows(cfg: T1.Table1Config, seed: int, progress: bool):
 
     key = lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i)  # noqa: E731  (table1's keys)
     qcfg = dataclasses.replace(cfg.previous_work, keep="last")
-    q_last, log = QL.train(scene, params, lambda o: G.grid_state(th, o), G.NUM_STATES, policy_of, qcfg,
-                           key(0), validate, progress, easiness=G.easiness)
-    rows = {"previous_work": {"policy": policy_of(best["q"]), "last": policy_of(q_last),
-                              "states": G.NUM_OBSERVED_STATES, "ticks": log["search_ticks"]}}
+    q_last, log = QL.train(
+        scene,
+        params,
+        lambda o: G.grid_state(th, o),
+        G.NUM_STATES,
+        policy_of,
+        qcfg,
+        key(0),
+        validate,
+        progress,
+        easiness=G.easiness,
+    )
+    rows = {
+        "previous_work": {
+            "policy": policy_of(best["q"]),
+            "last": policy_of(q_last),
+            "states": G.NUM_OBSERVED_STATES,
+            "ticks": log["search_ticks"],
+        }
+    }
     for i, name in ((1, "proposed"), (2, "fixed_length")):
         m1 = getattr(cfg, name)
         built = M.build(scene, params, m1, key(i), progress)
         s = M.summary(scene, m1, built)
-        rows[name] = {"policy": built.policy.compact(), "states": s["num_states"], "ticks": s["search_ticks"],
-                      "states_per_stage": s["states_per_stage"]}
+        rows[name] = {
+            "policy": built.policy.compact(),
+            "states": s["num_states"],
+            "ticks": s["search_ticks"],
+            "states_per_stage": s["states_per_stage"],
+        }
     return scene, params, rows
 
 
-def evaluate_world(cfg: T1.Table1Config, seed: int, progress: bool, with_policy_readings: bool) -> list[dict]:
+def evaluate_world(
+    cfg: T1.Table1Config, seed: int, progress: bool, with_policy_readings: bool
+) -> list[dict]:
     """Every row under `cfg`; with the policy readings evaluated on the same learned rows."""
     scene, params, rows = build_rows(cfg, seed, progress)
     starts = ev.make_starts(scene, params, cfg.trials, seed)
@@ -82,8 +106,11 @@ def evaluate_world(cfg: T1.Table1Config, seed: int, progress: bool, with_policy_
         return ev.evaluate(scene, p, s, T1.with_epsilon(scene, policy, epsilon))
 
     def entry(reading, alternative, results):
-        return {"reading": reading, "alternative": alternative,
-                "rows": {m: _row(r, rows[m]["states"], rows[m]["ticks"]) for m, r in results.items()}}
+        return {
+            "reading": reading,
+            "alternative": alternative,
+            "rows": {m: _row(r, rows[m]["states"], rows[m]["ticks"]) for m, r in results.items()},
+        }
 
     out = [entry("defaults", "defaults", {m: score(r["policy"]) for m, r in rows.items()})]
     if not with_policy_readings:
@@ -91,36 +118,75 @@ def evaluate_world(cfg: T1.Table1Config, seed: int, progress: bool, with_policy_
     proposed = rows["proposed"]["policy"]
     for rule in M.SWITCH_RULES:
         if rule != proposed.switch_on:
-            out.append(entry("method 1's decision rule", rule, {"proposed": score(proposed.replace(switch_on=rule))}))
-    out.append(entry("method 1's lost switch", "off" if proposed.lost_switch else "on",
-                     {"proposed": score(proposed.replace(lost_switch=not proposed.lost_switch))}))
-    out.append(entry("what the baseline keeps", "last table", {"previous_work": score(rows["previous_work"]["last"])}))
-    out.append(entry("loops", f"epsilon {EPSILON}", {m: score(r["policy"], epsilon=EPSILON) for m, r in rows.items()}))
+            out.append(
+                entry(
+                    "method 1's decision rule",
+                    rule,
+                    {"proposed": score(proposed.replace(switch_on=rule))},
+                )
+            )
+    out.append(
+        entry(
+            "method 1's lost switch",
+            "off" if proposed.lost_switch else "on",
+            {"proposed": score(proposed.replace(lost_switch=not proposed.lost_switch))},
+        )
+    )
+    out.append(
+        entry(
+            "what the baseline keeps",
+            "last table",
+            {"previous_work": score(rows["previous_work"]["last"])},
+        )
+    )
+    out.append(
+        entry(
+            "loops",
+            f"epsilon {EPSILON}",
+            {m: score(r["policy"], epsilon=EPSILON) for m, r in rows.items()},
+        )
+    )
     for limit in TRIAL_LIMITS:
         p = params.replace(trial_ticks=limit)  # the same starts: the limit only ends trials
-        out.append(entry("trial time limit", f"{limit} ticks (evaluation)",
-                         {m: score(r["policy"], p) for m, r in rows.items()}))
+        out.append(
+            entry(
+                "trial time limit",
+                f"{limit} ticks (evaluation)",
+                {m: score(r["policy"], p) for m, r in rows.items()},
+            )
+        )
     return out
 
 
 def markdown(entries: list[dict], meta: str) -> str:
     methods = ("previous_work", "proposed", "fixed_length")
-    lines = ["| reading | alternative | " + " | ".join(f"{m}: success % / states / ticks" for m in methods) + " |",
-             "|---|---|" + "---|" * len(methods)]
+    lines = [
+        "| reading | alternative | "
+        + " | ".join(f"{m}: success % / states / ticks" for m in methods)
+        + " |",
+        "|---|---|" + "---|" * len(methods),
+    ]
     for e in entries:
         cells = []
         for m in methods:
             r = e["rows"].get(m)
-            cells.append("—" if r is None else
-                         f"{100 * r['success_rate']:.1f} / {r['num_states']} / {r['search_ticks'] / 1e6:.1f}M")
+            cells.append(
+                "—"
+                if r is None
+                else f"{100 * r['success_rate']:.1f} / {r['num_states']} / {r['search_ticks'] / 1e6:.1f}M"
+            )
         lines.append(f"| {e['reading']} | {e['alternative']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + f"\n\n{meta}\n"
 
 
 def main(argv=None):
     parser = base_parser("readings", __doc__.split("\n\n")[0])
-    parser.add_argument("--trials", type=positive_int, default=None,
-                        help="evaluation trials per point (default 2000; 100 with --smoke)")
+    parser.add_argument(
+        "--trials",
+        type=positive_int,
+        default=None,
+        help="evaluation trials per point (default 2000; 100 with --smoke)",
+    )
     parser.add_argument("--fresh", action="store_true", help="recompute saved parts")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = parser.parse_args(argv)
@@ -131,20 +197,35 @@ def main(argv=None):
     entries = []
     for reading, alternative, world in worlds:
         cfg = dataclasses.replace(base, world=T1.WorldReadings(**world))
-        part = load_or_run(Path(args.out) / "parts" / f"{reading}-{alternative}.json".replace(" ", "_"),
-                           {"cfg": cfg, "seed": args.seed, "policy_readings": not world},
-                           lambda cfg=cfg, world=world: {"entries": evaluate_world(
-                               cfg, args.seed, not args.no_progress, with_policy_readings=not world)},
-                           args.fresh)
+        part = load_or_run(
+            Path(args.out) / "parts" / f"{reading}-{alternative}.json".replace(" ", "_"),
+            {"cfg": cfg, "seed": args.seed, "policy_readings": not world},
+            lambda cfg=cfg, world=world: {
+                "entries": evaluate_world(
+                    cfg, args.seed, not args.no_progress, with_policy_readings=not world
+                )
+            },
+            args.fresh,
+        )
         for e in part["entries"]:
-            entries.append({**e, "reading": reading if world else e["reading"],
-                            "alternative": alternative if world else e["alternative"]})
+            entries.append(
+                {
+                    **e,
+                    "reading": reading if world else e["reading"],
+                    "alternative": alternative if world else e["alternative"],
+                }
+            )
     Path(args.out).mkdir(parents=True, exist_ok=True)
     readings_figure(entries, Path(args.out) / "readings.png")
     payload = {"readings": entries, "config": base, "seed": args.seed, "smoke": args.smoke}
     path = finish(args.out, payload, started)
-    (Path(args.out) / "readings.md").write_text(markdown(entries, f"Seed {args.seed}, {base.trials} evaluation "
-                                                        f"trials per point, {time.perf_counter() - started:.0f} s wall."))
+    (Path(args.out) / "readings.md").write_text(
+        markdown(
+            entries,
+            f"Seed {args.seed}, {base.trials} evaluation "
+            f"trials per point, {time.perf_counter() - started:.0f} s wall.",
+        )
+    )
     print((Path(args.out) / "readings.md").read_text())
     print(f"wrote {path}")
 

@@ -21,6 +21,7 @@ real robot.
 Each part is saved under OUT/parts/ as soon as it finishes and reused by a rerun with
 the same settings (--fresh recomputes).
 """
+
 from __future__ import annotations
 
 import time
@@ -30,9 +31,17 @@ import jax
 import numpy as np
 
 from experiments.common import base_parser, finish, positive_float, positive_int, run_cli
-from experiments.fig13_incremental import (abbreviation, add_method2_args, ball_goal_plane, evaluate_policy,
-                                           per_trial_payload, plot_learning, plot_state_slice, scene_with_fov,
-                                           train_with_progress)
+from experiments.fig13_incremental import (
+    abbreviation,
+    add_method2_args,
+    ball_goal_plane,
+    evaluate_policy,
+    per_trial_payload,
+    plot_learning,
+    plot_state_slice,
+    scene_with_fov,
+    train_with_progress,
+)
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.methods import method1 as M
@@ -42,38 +51,76 @@ from sensorseg_jax.results import load_or_run
 
 NAME = "real_robot_standin"
 ENGINES = ("mjx", "mujoco_c")  # the scenes that have the stand-in
-PAPER = {"method2": {"trials": 72, "num_states": 18, "num_data": 151},
-         "method1": {"sampled_vectors": 20000, "num_states": 10}}
+PAPER = {
+    "method2": {"trials": 72, "num_states": 18, "num_data": 151},
+    "method1": {"sampled_vectors": 20000, "num_states": 10},
+}
 
 
 def parse(argv=None):
     parser = base_parser(NAME, __doc__.split("\n\n")[0])
-    parser.add_argument("--scene", default="mjx", choices=ENGINES,
-                        help="physics engine of the stand-in: MJX, or the same MJCF on C MuJoCo (faster on CPU)")
+    parser.add_argument(
+        "--scene",
+        default="mjx",
+        choices=ENGINES,
+        help="physics engine of the stand-in: MJX, or the same MJCF on C MuJoCo (faster on CPU)",
+    )
     parser.add_argument("--trials", type=positive_int, default=72, help="method 2: learning trials")
-    parser.add_argument("--eps", type=positive_float, default=m2.Method2Config.eps,
-                        help="method 2: merge radius of the data (normalised units); sets how many data are kept")
+    parser.add_argument(
+        "--eps",
+        type=positive_float,
+        default=m2.Method2Config.eps,
+        help="method 2: merge radius of the data (normalised units); sets how many data are kept",
+    )
     add_method2_args(parser)
-    parser.add_argument("--method1-fov", type=float, default=36.0,
-                        help="method 1's camera angle in degrees (its section's Simulation II camera; --fov is "
-                             "method 2's)")
-    parser.add_argument("--vectors", type=positive_int, default=20000, help="method 1: sensor vectors to log")
-    parser.add_argument("--action-ticks", type=positive_int, default=M.Method1Config.action_ticks,
-                        help="method 1: the fixed interval, and the length of each logged run")
-    parser.add_argument("--eval-trials", type=positive_int, default=1000, help="evaluation trials of each final policy")
-    parser.add_argument("--fresh", action="store_true", help="recompute parts even if saved ones match")
+    parser.add_argument(
+        "--method1-fov",
+        type=float,
+        default=36.0,
+        help="method 1's camera angle in degrees (its section's Simulation II camera; --fov is "
+        "method 2's)",
+    )
+    parser.add_argument(
+        "--vectors", type=positive_int, default=20000, help="method 1: sensor vectors to log"
+    )
+    parser.add_argument(
+        "--action-ticks",
+        type=positive_int,
+        default=M.Method1Config.action_ticks,
+        help="method 1: the fixed interval, and the length of each logged run",
+    )
+    parser.add_argument(
+        "--eval-trials",
+        type=positive_int,
+        default=1000,
+        help="evaluation trials of each final policy",
+    )
+    parser.add_argument(
+        "--fresh", action="store_true", help="recompute parts even if saved ones match"
+    )
     args = parser.parse_args(argv)
     if args.smoke:
-        args.trials, args.vectors, args.eval_trials = min(args.trials, 4), min(args.vectors, 2000), \
-            min(args.eval_trials, 50)
+        args.trials, args.vectors, args.eval_trials = (
+            min(args.trials, 4),
+            min(args.vectors, 2000),
+            min(args.eval_trials, 50),
+        )
     return args
 
 
 def method2_config(args) -> m2.Method2Config:
-    cfg = m2.Method2Config(num_trials=args.trials, eps=args.eps, action_set=args.action_set,
-                           reward_on=args.reward_on, failure_value=args.failure_value, gamma=args.gamma,
-                           max_action_ticks=args.max_action_ticks, outcome_label=args.outcome_label,
-                           tie_break=args.tie_break, q_init=args.q_init)
+    cfg = m2.Method2Config(
+        num_trials=args.trials,
+        eps=args.eps,
+        action_set=args.action_set,
+        reward_on=args.reward_on,
+        failure_value=args.failure_value,
+        gamma=args.gamma,
+        max_action_ticks=args.max_action_ticks,
+        outcome_label=args.outcome_label,
+        tie_break=args.tie_break,
+        q_init=args.q_init,
+    )
     if args.smoke:
         cfg = cfg.replace(data_capacity=512, region_capacity=16, max_splits=4)
     return cfg.validate()
@@ -82,21 +129,39 @@ def method2_config(args) -> m2.Method2Config:
 def run_method2(scene, params, cfg: m2.Method2Config, args, out: Path) -> dict:
     trainer = m2.make_trainer(cfg, scene, params)
     t0 = time.perf_counter()
-    learner, metrics, _ = train_with_progress(trainer, jax.random.PRNGKey(args.seed), args.trials,
-                                              chunk=8, desc="method 2 (stand-in)")
+    learner, metrics, _ = train_with_progress(
+        trainer, jax.random.PRNGKey(args.seed), args.trials, chunk=8, desc="method 2 (stand-in)"
+    )
     train_wall = time.perf_counter() - t0
     evaluation = evaluate_policy(scene, params, learner, cfg, args.eval_trials, args.seed + 1)
     policy = m2.Method2Policy.from_learner(learner, scene, cfg)
-    plot_learning(out / "method2_learning.png", metrics,
-                  f"Method 2 on the {args.scene} stand-in ({args.fov:g} deg camera): success in the last 20 "
-                  "trials and states", greedy=evaluation["success_rate"], greedy_trials=evaluation["trials"])
-    slice_info = plot_state_slice(out / "fig18.png", policy, scene,
-                                  f"Method 2 on the {args.scene} stand-in after {args.trials} trials, "
-                                  "x2 = x4 = x5 = 0\nlabel: state id, greedy primitive (* = by Eq. (3))")
-    return {**per_trial_payload(metrics), "success_rate": evaluation["success_rate"],
-            "success_ci95": evaluation["success_ci95"], "eval": evaluation, "fig18": slice_info,
-            "capacity": m2.check_capacity(cfg, metrics), "train_wall_seconds": train_wall,
-            "config": cfg, "paper": PAPER["method2"], "figures": ["fig18.png", "method2_learning.png"]}
+    plot_learning(
+        out / "method2_learning.png",
+        metrics,
+        f"Method 2 on the {args.scene} stand-in ({args.fov:g} deg camera): success in the last 20 "
+        "trials and states",
+        greedy=evaluation["success_rate"],
+        greedy_trials=evaluation["trials"],
+    )
+    slice_info = plot_state_slice(
+        out / "fig18.png",
+        policy,
+        scene,
+        f"Method 2 on the {args.scene} stand-in after {args.trials} trials, "
+        "x2 = x4 = x5 = 0\nlabel: state id, greedy primitive (* = by Eq. (3))",
+    )
+    return {
+        **per_trial_payload(metrics),
+        "success_rate": evaluation["success_rate"],
+        "success_ci95": evaluation["success_ci95"],
+        "eval": evaluation,
+        "fig18": slice_info,
+        "capacity": m2.check_capacity(cfg, metrics),
+        "train_wall_seconds": train_wall,
+        "config": cfg,
+        "paper": PAPER["method2"],
+        "figures": ["fig18.png", "method2_learning.png"],
+    }
 
 
 def method1_slice(policy: M.Method1Policy, scene):
@@ -108,8 +173,13 @@ def method1_slice(policy: M.Method1Policy, scene):
 
 def run_method1(scene, params, cfg: M.Method1Config, args, out: Path) -> dict:
     t0 = time.perf_counter()
-    log = M.record_vectors(scene, params, jax.random.fold_in(jax.random.PRNGKey(args.seed), 1), args.vectors,
-                           cfg.action_ticks)
+    log = M.record_vectors(
+        scene,
+        params,
+        jax.random.fold_in(jax.random.PRNGKey(args.seed), 1),
+        args.vectors,
+        cfg.action_ticks,
+    )
     built = M.build_from_log(scene, cfg, log)
     build_wall = time.perf_counter() - t0
     summary = M.summary(scene, cfg, built)
@@ -117,18 +187,39 @@ def run_method1(scene, params, cfg: M.Method1Config, args, out: Path) -> dict:
     evaluation = ev.evaluate(scene, params, starts, built.policy)
     x1, x3, labels = method1_slice(built.policy, scene)
     rank, actions = np.asarray(built.policy.ells.rank), np.asarray(built.policy.actions)
-    texts = {k: f"{abbreviation(scene.primitive_names[actions[k]])}{rank[k]}" for k in np.unique(labels)}
+    texts = {
+        k: f"{abbreviation(scene.primitive_names[actions[k]])}{rank[k]}" for k in np.unique(labels)
+    }
     slice_info = state_map_figure(
-        x1, x3, labels, texts, out / "fig8.png",
+        x1,
+        x3,
+        labels,
+        texts,
+        out / "fig8.png",
         f"Method 1 on the {args.scene} stand-in from {int(log.num_vectors)} logged vectors, x2 = x4 = x5 = 0\n"
         "label: primitive + stage (F1: forward, one transition from the goal); white: in no state",
-        scene.feature_names[0] + " [px]", scene.feature_names[2] + " [px]")
-    log_info = {"runs": int(log.prim.shape[0]), "sampled_vectors": int(log.num_vectors), "ticks": int(log.ticks),
-                "observed_share": float(np.asarray(log.observed)[np.asarray(log.running)].mean()),
-                "goals": int(log.scored.sum())}
-    return {**summary, "log": log_info, "success_rate": evaluation["success_rate"],
-            "success_ci95": evaluation["success_ci95"], "eval": evaluation, "fig8": slice_info,
-            "build_wall_seconds": build_wall, "config": cfg, "paper": PAPER["method1"], "figures": ["fig8.png"]}
+        scene.feature_names[0] + " [px]",
+        scene.feature_names[2] + " [px]",
+    )
+    log_info = {
+        "runs": int(log.prim.shape[0]),
+        "sampled_vectors": int(log.num_vectors),
+        "ticks": int(log.ticks),
+        "observed_share": float(np.asarray(log.observed)[np.asarray(log.running)].mean()),
+        "goals": int(log.scored.sum()),
+    }
+    return {
+        **summary,
+        "log": log_info,
+        "success_rate": evaluation["success_rate"],
+        "success_ci95": evaluation["success_ci95"],
+        "eval": evaluation,
+        "fig8": slice_info,
+        "build_wall_seconds": build_wall,
+        "config": cfg,
+        "paper": PAPER["method1"],
+        "figures": ["fig8.png"],
+    }
 
 
 def main(argv=None) -> dict:
@@ -140,27 +231,48 @@ def main(argv=None) -> dict:
     # section: method 2 (Fig. 18) the "narrow angle of view (65 deg)" (--fov), method 1 (Fig. 8) the
     # 36 deg of Simulation II, "determined so that they can roughly simulate the real world" (--method1-fov).
     scene, params = scene_with_fov(args.scene, args.fov, standin=True)
-    scene1, params1 = ((scene, params) if args.method1_fov == args.fov
-                       else scene_with_fov(args.scene, args.method1_fov, standin=True))
+    scene1, params1 = (
+        (scene, params)
+        if args.method1_fov == args.fov
+        else scene_with_fov(args.scene, args.method1_fov, standin=True)
+    )
     cfg2 = method2_config(args)
     cfg1 = M.Method1Config(action_ticks=args.action_ticks)
     common = {"scene": args.scene, "seed": args.seed, "eval_trials": args.eval_trials}
-    part2 = load_or_run(out / "parts" / "method2.json",
-                        {**common, "params": params, "method2": cfg2, "trials": args.trials},
-                        lambda: run_method2(scene, params, cfg2, args, out), args.fresh)
-    part1 = load_or_run(out / "parts" / "method1.json",
-                        {**common, "params": params1, "method1": cfg1, "vectors": args.vectors},
-                        lambda: run_method1(scene1, params1, cfg1, args, out), args.fresh)
-    payload = {"method2": part2, "method1": part1, "paper": PAPER, "scene": args.scene, "standin": True,
-               "fov_deg": args.fov, "method1_fov_deg": args.method1_fov, "params_method1": params1,
-               "params": params, "seed": args.seed, "smoke": args.smoke,
-               "figures": ["fig18.png", "method2_learning.png", "fig8.png"]}
+    part2 = load_or_run(
+        out / "parts" / "method2.json",
+        {**common, "params": params, "method2": cfg2, "trials": args.trials},
+        lambda: run_method2(scene, params, cfg2, args, out),
+        args.fresh,
+    )
+    part1 = load_or_run(
+        out / "parts" / "method1.json",
+        {**common, "params": params1, "method1": cfg1, "vectors": args.vectors},
+        lambda: run_method1(scene1, params1, cfg1, args, out),
+        args.fresh,
+    )
+    payload = {
+        "method2": part2,
+        "method1": part1,
+        "paper": PAPER,
+        "scene": args.scene,
+        "standin": True,
+        "fov_deg": args.fov,
+        "method1_fov_deg": args.method1_fov,
+        "params_method1": params1,
+        "params": params,
+        "seed": args.seed,
+        "smoke": args.smoke,
+        "figures": ["fig18.png", "method2_learning.png", "fig8.png"],
+    }
     path = finish(out, payload, started)
-    print(f"stand-in on {args.scene}: method 2 after {part2['trials']} trials: {part2['final_num_states']} states, "
-          f"{part2['num_data']} data (paper 18, 151), greedy success {part2['success_rate']:.3f}; "
-          f"method 1 from {part1['log']['sampled_vectors']} vectors: {part1['num_states']} states "
-          f"{part1['states_per_stage']} (paper 10), success {part1['success_rate']:.3f} over "
-          f"{part1['eval']['trials']} trials -> {path}")
+    print(
+        f"stand-in on {args.scene}: method 2 after {part2['trials']} trials: {part2['final_num_states']} states, "
+        f"{part2['num_data']} data (paper 18, 151), greedy success {part2['success_rate']:.3f}; "
+        f"method 1 from {part1['log']['sampled_vectors']} vectors: {part1['num_states']} states "
+        f"{part1['states_per_stage']} (paper 10), success {part1['success_rate']:.3f} over "
+        f"{part1['eval']['trials']} trials -> {path}"
+    )
     return payload
 
 

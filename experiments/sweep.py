@@ -32,6 +32,7 @@ compaction): the same construction as `method1.build`, not bit for bit the same 
 States are counted with ball and goal observed, as in Table 1 (for method 2, regions
 whose data are mostly observed; all regions under `num_states_all`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,8 +47,17 @@ import jax
 import numpy as np
 
 from experiments import table1 as T1
-from experiments.common import (ArgumentParser, add_debug_flag, finish, nonneg_int, out_dir, positive_float,
-                                positive_int, run_cli, seed_list)
+from experiments.common import (
+    ArgumentParser,
+    add_debug_flag,
+    finish,
+    nonneg_int,
+    out_dir,
+    positive_float,
+    positive_int,
+    run_cli,
+    seed_list,
+)
 from sensorseg_jax._xla import enable_compilation_cache
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
@@ -55,7 +65,7 @@ from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.scenes import make_scene, scene_names
-from sensorseg_jax.sweeps import Experiment, OK, load_grid, run_sweep
+from sensorseg_jax.sweeps import OK, Experiment, load_grid, run_sweep
 from sensorseg_jax.sweeps.batching import batched, stack, structure, unstack
 from sensorseg_jax.sweeps.plot import summary_plot
 from sensorseg_jax.sweeps.store import ResultStore, flat_row
@@ -80,16 +90,28 @@ class Table1SweepConfig:
     @staticmethod
     def smoke() -> "Table1SweepConfig":
         t = T1.Table1Config.smoke()
-        return Table1SweepConfig(trials=t.trials, val_trials=t.val_trials, proposed=t.proposed,
-                                 fixed_length=t.fixed_length, previous_work=t.previous_work,
-                                 method2=m2.Method2Config(num_trials=30, data_capacity=512, region_capacity=16,
-                                                          max_splits=4))
+        return Table1SweepConfig(
+            trials=t.trials,
+            val_trials=t.val_trials,
+            proposed=t.proposed,
+            fixed_length=t.fixed_length,
+            previous_work=t.previous_work,
+            method2=m2.Method2Config(
+                num_trials=30, data_capacity=512, region_capacity=16, max_splits=4
+            ),
+        )
 
     def table1(self) -> T1.Table1Config:
-        return T1.Table1Config(scene=self.scene, world=self.world, eval_epsilon=self.eval_epsilon,
-                               trials=self.trials, val_trials=self.val_trials,
-                               proposed=self.proposed, fixed_length=self.fixed_length,
-                               previous_work=self.previous_work)
+        return T1.Table1Config(
+            scene=self.scene,
+            world=self.world,
+            eval_epsilon=self.eval_epsilon,
+            trials=self.trials,
+            val_trials=self.val_trials,
+            proposed=self.proposed,
+            fixed_length=self.fixed_length,
+            previous_work=self.previous_work,
+        )
 
     def validate(self) -> "Table1SweepConfig":
         if self.method not in ROWS:
@@ -127,14 +149,18 @@ def _eval_summary(event, t) -> dict:
 _BATCHED: dict = {}  # (method, scene, config structure) -> compiled batched function (per process)
 
 
-def _method1_batched(scene_name: str, config: M.Method1Config, world: T1.WorldReadings, eval_epsilon: float):
+def _method1_batched(
+    scene_name: str, config: M.Method1Config, world: T1.WorldReadings, eval_epsilon: float
+):
     key = ("proposed", scene_name, structure(config), world, eval_epsilon)
     if key not in _BATCHED:
         scene, params = _scene(scene_name, world)
 
         def one(cfg, k, starts):
             res = M.make_build(scene, params, cfg)(k)
-            final = ev.run_trials(scene, params, starts, T1.with_epsilon(scene, res.policy, eval_epsilon))
+            final = ev.run_trials(
+                scene, params, starts, T1.with_epsilon(scene, res.policy, eval_epsilon)
+            )
             return res, final.event, final.t
 
         _BATCHED[key] = batched(one)
@@ -163,15 +189,24 @@ class Table1Sweep(Experiment):
 
     smoke: bool = False
     name = "table1"
-    summary_metrics = {"success_rate": "success rate (Table 1 starts)",
-                       "num_states": "states (ball and goal observed)"}
+    summary_metrics = {
+        "success_rate": "success rate (Table 1 starts)",
+        "num_states": "states (ball and goal observed)",
+    }
 
     def base_config(self) -> Table1SweepConfig:
         return Table1SweepConfig.smoke() if self.smoke else Table1SweepConfig()
 
     def identity(self, c: Table1SweepConfig) -> dict:
-        out = {"method": c.method, "scene": c.scene, "trials": c.trials, c.method: getattr(c, c.method)}
-        if c.world != T1.WorldReadings():  # (absent at the defaults: earlier records keep their keys)
+        out = {
+            "method": c.method,
+            "scene": c.scene,
+            "trials": c.trials,
+            c.method: getattr(c, c.method),
+        }
+        if (
+            c.world != T1.WorldReadings()
+        ):  # (absent at the defaults: earlier records keep their keys)
             out["world"] = c.world
         if c.eval_epsilon and c.method != "method2":
             out["eval_epsilon"] = c.eval_epsilon
@@ -194,13 +229,21 @@ class Table1Sweep(Experiment):
         starts = stack([_starts(c0.scene, c0.trials, s, c0.world) for s in seeds])
         if c0.method == "proposed":
             sub = [c.proposed for c in configs]
-            res, event, t = _method1_batched(c0.scene, sub[0], c0.world, c0.eval_epsilon)(stack(sub), keys, starts)
-            return [self._method1_metrics(c0.scene, cfg, r, e, tt)
-                    for cfg, r, e, tt in zip(sub, unstack(res, len(sub)), event, t)]
+            res, event, t = _method1_batched(c0.scene, sub[0], c0.world, c0.eval_epsilon)(
+                stack(sub), keys, starts
+            )
+            return [
+                self._method1_metrics(c0.scene, cfg, r, e, tt)
+                for cfg, r, e, tt in zip(sub, unstack(res, len(sub)), event, t)
+            ]
         sub = [c.method2 for c in configs]
-        metrics, goals, event, t = _method2_batched(c0.scene, sub[0], c0.world)(stack(sub), keys, starts)
-        return [self._method2_metrics(cfg, mt, g, e, tt)
-                for cfg, mt, g, e, tt in zip(sub, unstack(metrics, len(sub)), goals, event, t)]
+        metrics, goals, event, t = _method2_batched(c0.scene, sub[0], c0.world)(
+            stack(sub), keys, starts
+        )
+        return [
+            self._method2_metrics(cfg, mt, g, e, tt)
+            for cfg, mt, g, e, tt in zip(sub, unstack(metrics, len(sub)), goals, event, t)
+        ]
 
     def run_one(self, c: Table1SweepConfig, seed: int) -> dict:
         scene, params = _scene(c.scene, c.world)
@@ -208,10 +251,19 @@ class Table1Sweep(Experiment):
         key = _key(seed, c.method)
         if c.method == "previous_work":
             val_starts = ev.make_starts(scene, params, c.val_trials, seed + 1_000_003)
-            row = T1.run_previous_work(scene, params, c.table1(), key, starts, val_starts, progress=False)
+            row = T1.run_previous_work(
+                scene, params, c.table1(), key, starts, val_starts, progress=False
+            )
         elif c.method in ("proposed", "fixed_length"):
-            row = T1.run_method1(scene, params, getattr(c, c.method), key, starts, progress=False,
-                                 eval_epsilon=c.eval_epsilon)
+            row = T1.run_method1(
+                scene,
+                params,
+                getattr(c, c.method),
+                key,
+                starts,
+                progress=False,
+                eval_epsilon=c.eval_epsilon,
+            )
         else:
             return self.run_batch([c], [seed])[0]
         row["starts_digest"] = T1.starts_digest(starts)
@@ -221,9 +273,15 @@ class Table1Sweep(Experiment):
     def _method1_metrics(scene_name, cfg, res, event, t) -> dict:
         scene, _ = _scene(scene_name)
         s = M.summary(scene, cfg, res)
-        return {**_eval_summary(event, t), "num_states": s["num_states"], "search_ticks": s["search_ticks"],
-                "coverage": s["coverage"], "num_stages": len(s["states_per_stage"]),
-                "states_per_stage": s["states_per_stage"], "lost_actions": s["lost_actions"]}
+        return {
+            **_eval_summary(event, t),
+            "num_states": s["num_states"],
+            "search_ticks": s["search_ticks"],
+            "coverage": s["coverage"],
+            "num_stages": len(s["states_per_stage"]),
+            "states_per_stage": s["states_per_stage"],
+            "lost_actions": s["lost_actions"],
+        }
 
     @staticmethod
     def _method2_metrics(cfg, mt, goal_count, event, t):
@@ -232,12 +290,19 @@ class Table1Sweep(Experiment):
         except m2.CapacityError as exc:
             return exc
         success = np.asarray(mt.success)
-        tail = success[-min(100, success.size):]
-        return {**_eval_summary(event, t), "num_states": int(mt.num_observed_states[-1]),
-                "num_states_all": int(mt.num_states[-1]), "num_data": int(mt.num_data[-1]),
-                "search_ticks": int(np.asarray(mt.ticks, np.int64).sum()), "learning_trials": int(success.size),
-                "learning_successes": int(success.sum()), "learning_success_last100": float(tail.mean()),
-                "goal_views_seen": float(goal_count), "capacity": capacity}
+        tail = success[-min(100, success.size) :]
+        return {
+            **_eval_summary(event, t),
+            "num_states": int(mt.num_observed_states[-1]),
+            "num_states_all": int(mt.num_states[-1]),
+            "num_data": int(mt.num_data[-1]),
+            "search_ticks": int(np.asarray(mt.ticks, np.int64).sum()),
+            "learning_trials": int(success.size),
+            "learning_successes": int(success.sum()),
+            "learning_success_last100": float(tail.mean()),
+            "goal_views_seen": float(goal_count),
+            "capacity": capacity,
+        }
 
 
 EXPERIMENTS = {"table1": Table1Sweep}
@@ -248,10 +313,20 @@ def summary_rows(records, metrics) -> list[dict]:
     rows = [flat_row(r) for r in records]
     out = {}
     for r, rec in zip(rows, records):
-        ident = (rec["block"],) + tuple((k, json.dumps(rec["params"].get(k))) for k in rec.get("swept", []))
-        entry = out.setdefault(ident, {"block": rec["block"], **{k: rec["params"].get(k) for k in rec.get("swept", [])},
-                                       "fixed": {k: v for k, v in rec["params"].items() if k not in rec["swept"]},
-                                       "seeds": 0, "failed": 0, "errors": []})
+        ident = (rec["block"],) + tuple(
+            (k, json.dumps(rec["params"].get(k))) for k in rec.get("swept", [])
+        )
+        entry = out.setdefault(
+            ident,
+            {
+                "block": rec["block"],
+                **{k: rec["params"].get(k) for k in rec.get("swept", [])},
+                "fixed": {k: v for k, v in rec["params"].items() if k not in rec["swept"]},
+                "seeds": 0,
+                "failed": 0,
+                "errors": [],
+            },
+        )
         if r["status"] == OK:
             entry["seeds"] += 1
             for m in metrics:
@@ -267,56 +342,110 @@ def summary_rows(records, metrics) -> list[dict]:
             entry[f"{m}_sd"] = float(vals.std(ddof=1)) if vals.size > 1 else None
         entry["errors"] = sorted(set(entry["errors"]))[:3]
         table.append(entry)
-    swept = lambda t: [str(v) if not isinstance(v, (int, float)) else v  # noqa: E731
-                       for k, v in t.items() if k not in ("block", "fixed", "seeds", "failed", "errors")
-                       and not k.endswith(("_mean", "_sd"))]
+    swept = lambda t: [
+        str(v) if not isinstance(v, (int, float)) else v  # noqa: E731
+        for k, v in t.items()
+        if k not in ("block", "fixed", "seeds", "failed", "errors")
+        and not k.endswith(("_mean", "_sd"))
+    ]
     return sorted(table, key=lambda t: (t["block"], swept(t)))
 
 
 def markdown(table, metrics) -> str:
     blocks = sorted({t["block"] for t in table})
     firsts = {b: next(t for t in table if t["block"] == b)["fixed"] for b in blocks}
-    common = {k: v for k, v in firsts[blocks[0]].items()
-              if all(f.get(k) == v for f in firsts.values())} if blocks else {}
-    lines = ["every point: " + (", ".join(f"`{k}={v}`" for k, v in common.items()) or "the experiment's config"), ""]
+    common = (
+        {k: v for k, v in firsts[blocks[0]].items() if all(f.get(k) == v for f in firsts.values())}
+        if blocks
+        else {}
+    )
+    lines = [
+        "every point: "
+        + (", ".join(f"`{k}={v}`" for k, v in common.items()) or "the experiment's config"),
+        "",
+    ]
     for block in blocks:
         rows = [t for t in table if t["block"] == block]
-        swept = [k for k in rows[0] if k not in ("block", "fixed", "seeds", "failed", "errors")
-                 and not k.endswith(("_mean", "_sd"))]
+        swept = [
+            k
+            for k in rows[0]
+            if k not in ("block", "fixed", "seeds", "failed", "errors")
+            and not k.endswith(("_mean", "_sd"))
+        ]
         fixed = {k: v for k, v in rows[0]["fixed"].items() if k not in common}
-        lines += [f"**block {block}**: " + ", ".join(f"`{k}={v}`" for k, v in fixed.items()), "",
-                  "| " + " | ".join(swept + [f"{m} (mean ± sd)" for m in metrics] + ["seeds ok", "failed"]) + " |",
-                  "|" + "---|" * (len(swept) + len(metrics) + 2)]
+        lines += [
+            f"**block {block}**: " + ", ".join(f"`{k}={v}`" for k, v in fixed.items()),
+            "",
+            "| "
+            + " | ".join(swept + [f"{m} (mean ± sd)" for m in metrics] + ["seeds ok", "failed"])
+            + " |",
+            "|" + "---|" * (len(swept) + len(metrics) + 2),
+        ]
         for t in rows:
             cells = [str(t[k]) for k in swept]
             for m in metrics:
                 mean, sd = t[f"{m}_mean"], t[f"{m}_sd"]
-                cells.append("—" if mean is None else f"{mean:.3f} ± {sd:.3f}" if sd is not None else f"{mean:.3f}")
-            cells += [str(t["seeds"]), str(t["failed"]) + (f" ({'; '.join(t['errors'])})" if t["failed"] else "")]
+                cells.append(
+                    "—"
+                    if mean is None
+                    else f"{mean:.3f} ± {sd:.3f}"
+                    if sd is not None
+                    else f"{mean:.3f}"
+                )
+            cells += [
+                str(t["seeds"]),
+                str(t["failed"]) + (f" ({'; '.join(t['errors'])})" if t["failed"] else ""),
+            ]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
 
 
 def parse_args(argv=None):
-    p = ArgumentParser(prog="python -m experiments.sweep", description=__doc__.split("\n\n")[0],
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = ArgumentParser(
+        prog="python -m experiments.sweep",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("--experiment", default="table1", choices=sorted(EXPERIMENTS))
     p.add_argument("--grid", type=Path, required=True, help="grid file (.toml or .json)")
-    p.add_argument("--out", type=out_dir, default=None,
-                   help="output folder (default results/<grid name>, with _smoke appended under --smoke)")
-    p.add_argument("--smoke", action="store_true", help="the experiment's smoke budget, grid [smoke], 2 seeds")
-    p.add_argument("--seeds", type=seed_list, default=None, help="comma-separated seeds instead of the grid's")
+    p.add_argument(
+        "--out",
+        type=out_dir,
+        default=None,
+        help="output folder (default results/<grid name>, with _smoke appended under --smoke)",
+    )
+    p.add_argument(
+        "--smoke", action="store_true", help="the experiment's smoke budget, grid [smoke], 2 seeds"
+    )
+    p.add_argument(
+        "--seeds", type=seed_list, default=None, help="comma-separated seeds instead of the grid's"
+    )
     p.add_argument("--backend", default="local", choices=("local", "ray"))
-    p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local one)")
+    p.add_argument(
+        "--ray-address", default=None, help="Ray cluster address (default: start a local one)"
+    )
     p.add_argument("--ray-cpus", type=positive_float, default=1, help="CPUs Ray reserves per batch")
-    p.add_argument("--workers", type=nonneg_int, default=0,
-                   help="local backend: processes, each on one core with one XLA thread (0: one per core, "
-                        "1: batches in this process)")
-    p.add_argument("--batch-size", type=positive_int, default=None, help="most points per vmapped batch (grid's by default)")
+    p.add_argument(
+        "--workers",
+        type=nonneg_int,
+        default=0,
+        help="local backend: processes, each on one core with one XLA thread (0: one per core, "
+        "1: batches in this process)",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=positive_int,
+        default=None,
+        help="most points per vmapped batch (grid's by default)",
+    )
     p.add_argument("--retry-failed", action="store_true", help="rerun points recorded as failed")
-    p.add_argument("--jax-cache", type=Path, default=None,
-                   help="persistent XLA compilation cache (a resumed sweep skips recompiling)")
+    p.add_argument(
+        "--jax-cache",
+        type=Path,
+        default=None,
+        help="persistent XLA compilation cache (a resumed sweep skips recompiling)",
+    )
     p.add_argument("--no-progress", action="store_true")
     add_debug_flag(p)
     return p.parse_args(argv)
@@ -329,29 +458,51 @@ def main(argv=None) -> dict:
         jax.config.update("jax_compilation_cache_dir", str(args.jax_cache))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     else:
-        enable_compilation_cache()   # the package default (SENSORSEG_JAX_CACHE; off to disable)
+        enable_compilation_cache()  # the package default (SENSORSEG_JAX_CACHE; off to disable)
     seeds = args.seeds
     # The whole grid ([base], [smoke], every block) is checked before anything runs or is written.
-    grid = load_grid(args.grid, seeds, smoke=args.smoke,
-                     resolve=lambda overrides, smoke: EXPERIMENTS[args.experiment](smoke=smoke).resolve(overrides))
+    grid = load_grid(
+        args.grid,
+        seeds,
+        smoke=args.smoke,
+        resolve=lambda overrides, smoke: EXPERIMENTS[args.experiment](smoke=smoke).resolve(
+            overrides
+        ),
+    )
     if grid.experiment not in (None, args.experiment):
-        raise ParamError(f"{args.grid} is a grid for experiment {grid.experiment!r}, not --experiment "
-                         f"{args.experiment!r}")
+        raise ParamError(
+            f"{args.grid} is a grid for experiment {grid.experiment!r}, not --experiment "
+            f"{args.experiment!r}"
+        )
     name = grid.name or f"sweep_{args.grid.stem}"
     out = args.out or Path("results") / (name + ("_smoke" if args.smoke else ""))
     experiment = EXPERIMENTS[args.experiment](smoke=args.smoke)
     from sensorseg_jax.results import run_metadata
 
     meta = run_metadata()
-    counts = run_sweep(experiment, grid.points, out, backend=args.backend,
-                       batch_size=args.batch_size or grid.batch_size, retry_failed=args.retry_failed,
-                       progress=not args.no_progress, ray_address=args.ray_address, ray_num_cpus=args.ray_cpus,
-                       workers=args.workers, run_meta={"commit": meta["commit"], "smoke": args.smoke})
+    counts = run_sweep(
+        experiment,
+        grid.points,
+        out,
+        backend=args.backend,
+        batch_size=args.batch_size or grid.batch_size,
+        retry_failed=args.retry_failed,
+        progress=not args.no_progress,
+        ray_address=args.ray_address,
+        ray_num_cpus=args.ray_cpus,
+        workers=args.workers,
+        run_meta={"commit": meta["commit"], "smoke": args.smoke},
+    )
     keys = set(counts.pop("keys"))
     records = [r for r in ResultStore(out).records() if r["key"] in keys]
     metrics = experiment.summary_metrics
-    summary_plot(records, metrics, out / "summary.png",
-                 title=f"{args.experiment} sweep {args.grid.name}" + (" (smoke budget)" if args.smoke else ""))
+    summary_plot(
+        records,
+        metrics,
+        out / "summary.png",
+        title=f"{args.experiment} sweep {args.grid.name}"
+        + (" (smoke budget)" if args.smoke else ""),
+    )
     table = summary_rows(records, metrics)
     (out / "summary.md").write_text(markdown(table, metrics))
     try:
@@ -360,18 +511,36 @@ def main(argv=None) -> dict:
         load_table(out, keys).to_csv(out / "table.csv", index=False)
     except ImportError:
         pass
-    payload = {"experiment": args.experiment, "grid": str(args.grid), "grid_spec": json.loads(json.dumps(
-        {"seeds": grid.seeds, "base": grid.base, "blocks": grid.blocks, "batch_size": grid.batch_size})),
-        "smoke": args.smoke, "counts": counts, "records": len(records),
+    payload = {
+        "experiment": args.experiment,
+        "grid": str(args.grid),
+        "grid_spec": json.loads(
+            json.dumps(
+                {
+                    "seeds": grid.seeds,
+                    "base": grid.base,
+                    "blocks": grid.blocks,
+                    "batch_size": grid.batch_size,
+                }
+            )
+        ),
+        "smoke": args.smoke,
+        "counts": counts,
+        "records": len(records),
         # compute behind the records (each batch's wall time, whichever run made it); total_wall_seconds
         # is this invocation only (a resumed run skips what was recorded)
-        "records_wall_seconds": sum((r.get("meta") or {}).get("wall_seconds") or 0.0 for r in records),
+        "records_wall_seconds": sum(
+            (r.get("meta") or {}).get("wall_seconds") or 0.0 for r in records
+        ),
         "summary": table,
-        "figures": ["summary.png"]}
+        "figures": ["summary.png"],
+    }
     path = finish(out, payload, started)
     print(markdown(table, metrics))
-    print(f"{counts['ok']} run, {counts['failed']} failed, {counts['skipped']} already recorded, "
-          f"{counts['lost']} lost; {len(records)} records -> {path}")
+    print(
+        f"{counts['ok']} run, {counts['failed']} failed, {counts['skipped']} already recorded, "
+        f"{counts['lost']} lost; {len(records)} records -> {path}"
+    )
     return payload
 
 

@@ -15,6 +15,7 @@ reuses it (so a killed run resumes), `--fresh` recomputes everything. The rows r
 side, one process per core with one XLA thread each (`--workers`, default one per core);
 `--workers 1` runs them one after another in this process. The numbers are the same.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -47,12 +48,19 @@ PAPER = {
     "proposed": {"num_states": 33, "search_ticks": 41_000_000, "success_rate": 0.833},
     # The paper gives no figures for this row, only "about half" of the previous work's
     # states and search time and a success rate "not improved" over 77.4 %.
-    "fixed_length": {"num_states": 121, "search_ticks": 250_000_000, "success_rate": None,
-                     "note": "about half of 243 states and of 500M ticks; success not better than 77.4 %"},
+    "fixed_length": {
+        "num_states": 121,
+        "search_ticks": 250_000_000,
+        "success_rate": None,
+        "note": "about half of 243 states and of 500M ticks; success not better than 77.4 %",
+    },
 }
 METHODS = ("previous_work", "proposed", "fixed_length", "proposed_plus", "fixed_length_plus")
-PAPER_METHODS = METHODS[:3]   # the paper's rows; the others go beyond it
-SEARCHED = {"proposed_plus": "proposed", "fixed_length_plus": "fixed_length"}   # row -> the row it searches
+PAPER_METHODS = METHODS[:3]  # the paper's rows; the others go beyond it
+SEARCHED = {
+    "proposed_plus": "proposed",
+    "fixed_length_plus": "fixed_length",
+}  # row -> the row it searches
 
 
 def sections_of(method: str) -> set:
@@ -68,9 +76,9 @@ LONGEST_FIRST = ("previous_work", "fixed_length_plus", "proposed_plus", "fixed_l
 class WorldReadings:
     """Overrides of the scene's world readings (None: the scene's default; docs/readings.md)."""
 
-    ball_decay_period: float | None = None   # s the ball's speed takes to fall by x0.8
-    walls: bool | None = None                # walled field instead of an open one
-    trial_ticks: int | None = None           # time limit of a trial
+    ball_decay_period: float | None = None  # s the ball's speed takes to fall by x0.8
+    walls: bool | None = None  # walled field instead of an open one
+    trial_ticks: int | None = None  # time limit of a trial
     # The wide-view test (issue 22, experiments.wide_view): the robot sees through a camera of
     # this horizontal angle (deg), its focal length kept and the image widened
     # (`params.widened`), while learning and in evaluation. The evaluation starts stay the
@@ -85,9 +93,15 @@ class WorldReadings:
                 raise ParamError(f"view_deg={v!r} must be a view angle in degrees in (0, 180)")
 
     def apply(self, params):
-        changes = {k: v for k, v in dataclasses.asdict(self).items() if v is not None and k != "view_deg"}
+        changes = {
+            k: v for k, v in dataclasses.asdict(self).items() if v is not None and k != "view_deg"
+        }
         params = params.replace(**changes) if changes else params
-        return params if self.view_deg is None else params.replace(camera=widened(params.camera, self.view_deg))
+        return (
+            params
+            if self.view_deg is None
+            else params.replace(camera=widened(params.camera, self.view_deg))
+        )
 
     def starts(self, scene, num_trials: int, seed: int):
         """`evaluation.make_starts` under these readings. With view_deg set, the poses are drawn
@@ -98,7 +112,9 @@ class WorldReadings:
             return ev.make_starts(scene, params, num_trials, seed)
         drawn = dataclasses.replace(self, view_deg=None).apply(scene.default_params()).validate()
         starts = ev.make_starts(scene, drawn, num_trials, seed)
-        return starts if params == drawn else seen_through(scene, starts, params)   # the scene's own angle: as drawn
+        return (
+            starts if params == drawn else seen_through(scene, starts, params)
+        )  # the scene's own angle: as drawn
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,7 +129,9 @@ class Table1Config:
     proposed: M.Method1Config = M.Method1Config()
     # One-tick actions: starts from an exploration run (random resets are almost never one
     # tick from the goal: 0 goals in 2.1M one-tick rollouts from resets).
-    fixed_length: M.Method1Config = M.Method1Config(action_ticks=1, max_stages=30, explore_envs=16384)
+    fixed_length: M.Method1Config = M.Method1Config(
+        action_ticks=1, max_stages=30, explore_envs=16384
+    )
     previous_work: QL.QConfig = QL.QConfig()
     # Beyond the paper: the proposed (fixed_length) row's states with their primitives chosen
     # by trial; the same search config serves both rows.
@@ -121,13 +139,26 @@ class Table1Config:
 
     @staticmethod
     def smoke(scene: str = "paper", trials: int = 200) -> "Table1Config":
-        m1 = M.Method1Config(rollouts_per_stage=2048, max_stages=3, coverage_samples=1024, lost_rollouts=1024)
+        m1 = M.Method1Config(
+            rollouts_per_stage=2048, max_stages=3, coverage_samples=1024, lost_rollouts=1024
+        )
         return Table1Config(
-            scene=scene, trials=trials, val_trials=100, proposed=m1,
-            fixed_length=dataclasses.replace(m1, action_ticks=1, explore_envs=512, explore_ticks=50),
-            previous_work=QL.QConfig(num_envs=256, chunk_ticks=50, pool_size=512, budget_ticks=256 * 50 * 2,
-                                     eval_every_ticks=256 * 50),
-            proposed_plus=AS.SearchConfig(trials=32))
+            scene=scene,
+            trials=trials,
+            val_trials=100,
+            proposed=m1,
+            fixed_length=dataclasses.replace(
+                m1, action_ticks=1, explore_envs=512, explore_ticks=50
+            ),
+            previous_work=QL.QConfig(
+                num_envs=256,
+                chunk_ticks=50,
+                pool_size=512,
+                budget_ticks=256 * 50 * 2,
+                eval_every_ticks=256 * 50,
+            ),
+            proposed_plus=AS.SearchConfig(trials=32),
+        )
 
 
 def starts_digest(starts) -> str:
@@ -140,7 +171,11 @@ def starts_digest(starts) -> str:
 
 def with_epsilon(scene, policy, epsilon: float):
     """The policy a row is evaluated with: its own, with `epsilon` random primitives."""
-    return EpsilonPolicy(base=policy, epsilon=epsilon, num_primitives=scene.num_primitives) if epsilon else policy
+    return (
+        EpsilonPolicy(base=policy, epsilon=epsilon, num_primitives=scene.num_primitives)
+        if epsilon
+        else policy
+    )
 
 
 def run_previous_work(scene, params, cfg: Table1Config, key, starts, val_starts, progress):
@@ -148,22 +183,47 @@ def run_previous_work(scene, params, cfg: Table1Config, key, starts, val_starts,
     policy_of = lambda q: with_epsilon(scene, G.GridQPolicy(thresholds=th, q=q), cfg.eval_epsilon)  # noqa: E731
     validate = lambda pol: ev.evaluate(scene, params, val_starts, pol)["success_rate"]  # noqa: E731
     with TM.phase("q_learning"):
-        q, log = QL.train(scene, params, lambda o: G.grid_state(th, o), G.NUM_STATES, policy_of,
-                          cfg.previous_work, key, validate, progress, easiness=G.easiness)
+        q, log = QL.train(
+            scene,
+            params,
+            lambda o: G.grid_state(th, o),
+            G.NUM_STATES,
+            policy_of,
+            cfg.previous_work,
+            key,
+            validate,
+            progress,
+            easiness=G.easiness,
+        )
     with TM.phase("evaluation"):
         result = ev.evaluate(scene, params, starts, policy_of(q))
-    return {"num_states": G.NUM_OBSERVED_STATES, "num_states_with_lost": G.NUM_STATES,
-            "search_ticks": log["search_ticks"], **result, "learning": log}
+    return {
+        "num_states": G.NUM_OBSERVED_STATES,
+        "num_states_with_lost": G.NUM_STATES,
+        "search_ticks": log["search_ticks"],
+        **result,
+        "learning": log,
+    }
 
 
-def run_method1(scene, params, m1cfg: M.Method1Config, key, starts, progress, eval_epsilon: float = 0.0):
+def run_method1(
+    scene, params, m1cfg: M.Method1Config, key, starts, progress, eval_epsilon: float = 0.0
+):
     with TM.phase("construction"):
         built = M.build(scene, params, m1cfg, key, progress)
         summary = M.summary(scene, m1cfg, built)
     with TM.phase("evaluation"):
-        result = ev.evaluate(scene, params, starts, with_epsilon(scene, built.policy.compact(), eval_epsilon))
-    return {"num_states": summary["num_states"], "search_ticks": summary["search_ticks"], **result,
-            "construction": {k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")}}
+        result = ev.evaluate(
+            scene, params, starts, with_epsilon(scene, built.policy.compact(), eval_epsilon)
+        )
+    return {
+        "num_states": summary["num_states"],
+        "search_ticks": summary["search_ticks"],
+        **result,
+        "construction": {
+            k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")
+        },
+    }
 
 
 def run_searched(scene, params, cfg: Table1Config, m1cfg: M.Method1Config, key, starts, progress):
@@ -173,16 +233,31 @@ def run_searched(scene, params, cfg: Table1Config, m1cfg: M.Method1Config, key, 
         built = M.build(scene, params, m1cfg, key, progress)
         summary = M.summary(scene, m1cfg, built)
     with TM.phase("action_search"):
-        policy, log = AS.search_method1_actions(scene, params, built.policy.compact(),
-                                                jax.random.fold_in(key, 0xAC7), cfg.proposed_plus, progress)
+        policy, log = AS.search_method1_actions(
+            scene,
+            params,
+            built.policy.compact(),
+            jax.random.fold_in(key, 0xAC7),
+            cfg.proposed_plus,
+            progress,
+        )
         names = scene.primitive_names
-        log["changes"] = [{**c, "from": names[c["from"]], "to": names[c["to"]]} for c in log["changes"]]
+        log["changes"] = [
+            {**c, "from": names[c["from"]], "to": names[c["to"]]} for c in log["changes"]
+        ]
     with TM.phase("evaluation"):
         result = ev.evaluate(scene, params, starts, with_epsilon(scene, policy, cfg.eval_epsilon))
-    return {"num_states": summary["num_states"], "search_ticks": summary["search_ticks"] + log["search_ticks"],
-            **result, "construction": {k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")},
-            "construction_ticks": summary["search_ticks"], "action_search": log,
-            "lost_actions_searched": [names[a] for a in np.asarray(policy.lost_actions)]}
+    return {
+        "num_states": summary["num_states"],
+        "search_ticks": summary["search_ticks"] + log["search_ticks"],
+        **result,
+        "construction": {
+            k: v for k, v in summary.items() if k not in ("num_states", "search_ticks")
+        },
+        "construction_ticks": summary["search_ticks"],
+        "action_search": log,
+        "lost_actions_searched": [names[a] for a in np.asarray(policy.lost_actions)],
+    }
 
 
 def _row_compute(cfg: Table1Config, seed: int, method: str, progress: bool = False):
@@ -190,31 +265,49 @@ def _row_compute(cfg: Table1Config, seed: int, method: str, progress: bool = Fal
     scene = make_scene(cfg.scene)
     params = cfg.world.apply(scene.default_params()).validate()
     t0 = time.perf_counter()
-    with TM.PhaseTimer() as timer:   # timing: compile vs run seconds, per phase
+    with TM.PhaseTimer() as timer:  # timing: compile vs run seconds, per phase
         starts = cfg.world.starts(scene, cfg.trials, seed)
         key = jax.random.fold_in(jax.random.PRNGKey(seed), METHODS.index(method))
         if method == "previous_work":
             val_starts = cfg.world.starts(scene, cfg.val_trials, seed + 1_000_003)
             row = run_previous_work(scene, params, cfg, key, starts, val_starts, progress)
-        elif method in SEARCHED:   # the searched row's key and config: its states are that row's
+        elif method in SEARCHED:  # the searched row's key and config: its states are that row's
             base = SEARCHED[method]
             key = jax.random.fold_in(jax.random.PRNGKey(seed), METHODS.index(base))
             row = run_searched(scene, params, cfg, getattr(cfg, base), key, starts, progress)
         else:
-            row = run_method1(scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon)
-    return {"method": method, **row, "wall_seconds": time.perf_counter() - t0,
-            "starts_digest": starts_digest(starts), "timing": timer.summary(), "process": os.getpid()}
+            row = run_method1(
+                scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon
+            )
+    return {
+        "method": method,
+        **row,
+        "wall_seconds": time.perf_counter() - t0,
+        "starts_digest": starts_digest(starts),
+        "timing": timer.summary(),
+        "process": os.getpid(),
+    }
 
 
 def _row_job(cfg: Table1Config, seed: int, method: str, path: Path, fresh: bool):
     """A worker's row: computed and written at once (or reloaded when saved with these settings)."""
-    TM.compile_totals()   # this process's compile seconds are recorded from here on
-    return load_or_run(path, {"method": method, "cfg": cfg, "seed": seed},
-                       lambda: _row_compute(cfg, seed, method), fresh)
+    TM.compile_totals()  # this process's compile seconds are recorded from here on
+    return load_or_run(
+        path,
+        {"method": method, "cfg": cfg, "seed": seed},
+        lambda: _row_compute(cfg, seed, method),
+        fresh,
+    )
 
 
-def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progress: bool = True,
-             workers: int = 1):
+def run_rows(
+    cfg: Table1Config,
+    seed: int,
+    out: Path,
+    fresh: bool = False,
+    progress: bool = True,
+    workers: int = 1,
+):
     """Run (or reload) every row; each finished row is written at once.
 
     workers > 1 runs the rows side by side in that many processes, each on its own core with
@@ -230,8 +323,14 @@ def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progr
         rows = []
         for method in METHODS:
             bar.set_postfix(row=method)
-            rows.append(load_or_run(paths[method], {"method": method, "cfg": cfg, "seed": seed},
-                                    lambda method=method: _row_compute(cfg, seed, method, progress=progress), fresh))
+            rows.append(
+                load_or_run(
+                    paths[method],
+                    {"method": method, "cfg": cfg, "seed": seed},
+                    lambda method=method: _row_compute(cfg, seed, method, progress=progress),
+                    fresh,
+                )
+            )
             bar.update(1)
     else:
         from concurrent.futures import as_completed
@@ -239,7 +338,9 @@ def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progr
         bar.set_postfix(workers=n)
         with one_core_pool(n) as pool:
             # Longest first (measured: previous_work ~ fixed_length > proposed), so the rows finish together.
-            futures = {pool.submit(_row_job, cfg, seed, m, paths[m], fresh): m for m in LONGEST_FIRST}
+            futures = {
+                pool.submit(_row_job, cfg, seed, m, paths[m], fresh): m for m in LONGEST_FIRST
+            }
             done = {}
             for future in as_completed(futures):
                 done[futures[future]] = future.result()
@@ -251,62 +352,101 @@ def run_rows(cfg: Table1Config, seed: int, out: Path, fresh: bool = False, progr
 
 
 def markdown(rows, meta: str) -> str:
-    lines = ["| system | states (ours / paper) | search ticks (ours / paper) | success % (ours, 95% CI / paper) |",
-             "|---|---|---|---|"]
+    lines = [
+        "| system | states (ours / paper) | search ticks (ours / paper) | success % (ours, 95% CI / paper) |",
+        "|---|---|---|---|",
+    ]
     for r in rows:
         p = PAPER.get(r["method"], {"success_rate": None})
         paper_rate = "—" if p["success_rate"] is None else f"{100 * p['success_rate']:.1f}"
-        if r["method"] not in PAPER:   # beyond the paper
+        if r["method"] not in PAPER:  # beyond the paper
             paper_states, paper_ticks = "—", "—"
         elif r["method"] == "fixed_length":
-            paper_states, paper_ticks, paper_rate = "≈121 (about half)", "≈250M (about half)", "≤ 77.4"
+            paper_states, paper_ticks, paper_rate = (
+                "≈121 (about half)",
+                "≈250M (about half)",
+                "≤ 77.4",
+            )
         else:
             paper_states, paper_ticks = str(p["num_states"]), f"{p['search_ticks'] / 1e6:.0f}M"
         lo, hi = r["success_ci95"]
-        lines.append(f"| {r['method']} | {r['num_states']} / {paper_states} | "
-                     f"{r['search_ticks'] / 1e6:.1f}M / {paper_ticks} | "
-                     f"{100 * r['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] / {paper_rate} |")
+        lines.append(
+            f"| {r['method']} | {r['num_states']} / {paper_states} | "
+            f"{r['search_ticks'] / 1e6:.1f}M / {paper_ticks} | "
+            f"{100 * r['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] / {paper_rate} |"
+        )
     return "\n".join(lines) + f"\n\n{meta}\n"
 
 
 def main(argv=None):
     parser = base_parser("table1", __doc__.split("\n\n")[0])
     parser.add_argument("--scene", default="paper", choices=scene_names(), help="scene engine")
-    parser.add_argument("--trials", type=positive_int, default=None, help="evaluation trials per row (default 5000; 200 with --smoke)")
-    parser.add_argument("--fresh", action="store_true", help="recompute rows even if saved ones match")
-    parser.add_argument("--easy-missions", type=nonneg_int, default=0, metavar="TICKS",
-                        help="Q-learning baseline learns from easy missions (near ball and goal first), "
-                             "widening to all starts over this many ticks; 0 = off")
-    parser.add_argument("--workers", type=nonneg_int, default=0,
-                        help="processes running the rows side by side, each on its own core with one XLA "
-                             "thread (0: one per available core, at most 3; 1: one after another in this process, "
-                             "with per-row progress bars). The numbers are the same either way")
+    parser.add_argument(
+        "--trials",
+        type=positive_int,
+        default=None,
+        help="evaluation trials per row (default 5000; 200 with --smoke)",
+    )
+    parser.add_argument(
+        "--fresh", action="store_true", help="recompute rows even if saved ones match"
+    )
+    parser.add_argument(
+        "--easy-missions",
+        type=nonneg_int,
+        default=0,
+        metavar="TICKS",
+        help="Q-learning baseline learns from easy missions (near ball and goal first), "
+        "widening to all starts over this many ticks; 0 = off",
+    )
+    parser.add_argument(
+        "--workers",
+        type=nonneg_int,
+        default=0,
+        help="processes running the rows side by side, each on its own core with one XLA "
+        "thread (0: one per available core, at most 3; 1: one after another in this process, "
+        "with per-row progress bars). The numbers are the same either way",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = parser.parse_args(argv)
     started = time.perf_counter()
-    cache = enable_compilation_cache()   # SENSORSEG_JAX_CACHE=off disables it
-    TM.compile_totals()   # from here on, compile seconds are recorded (results.json `compile_seconds`)
+    cache = enable_compilation_cache()  # SENSORSEG_JAX_CACHE=off disables it
+    TM.compile_totals()  # from here on, compile seconds are recorded (results.json `compile_seconds`)
     cfg = Table1Config.smoke(args.scene) if args.smoke else Table1Config(scene=args.scene)
     if args.trials is not None:
         cfg = dataclasses.replace(cfg, trials=args.trials)
     if args.easy_missions:
-        cfg = dataclasses.replace(cfg, previous_work=dataclasses.replace(cfg.previous_work,
-                                                                        easy_ticks=args.easy_missions))
+        cfg = dataclasses.replace(
+            cfg, previous_work=dataclasses.replace(cfg.previous_work, easy_ticks=args.easy_missions)
+        )
     rows = run_rows(cfg, args.seed, args.out, args.fresh, not args.no_progress, args.workers)
     args.out.mkdir(parents=True, exist_ok=True)
     table1_figure(rows, PAPER, args.out / "table1.png")
     total = time.perf_counter() - started
-    payload = {"rows": rows, "paper": PAPER, "config": cfg, "seed": args.seed, "smoke": args.smoke,
-               "total_wall_seconds": total, "compilation_cache": None if cache is None else str(cache),
-               "workers": worker_count(args.workers, len(METHODS)),
-               # this process's compile time, plus the rows' own where they ran in worker processes
-               "compile_seconds": TM.compile_seconds_between(0.0, time.time())
-               + sum(r["timing"]["compile_s"] for r in rows if r.get("process") not in (None, os.getpid()))}
+    payload = {
+        "rows": rows,
+        "paper": PAPER,
+        "config": cfg,
+        "seed": args.seed,
+        "smoke": args.smoke,
+        "total_wall_seconds": total,
+        "compilation_cache": None if cache is None else str(cache),
+        "workers": worker_count(args.workers, len(METHODS)),
+        # this process's compile time, plus the rows' own where they ran in worker processes
+        "compile_seconds": TM.compile_seconds_between(0.0, time.time())
+        + sum(
+            r["timing"]["compile_s"] for r in rows if r.get("process") not in (None, os.getpid())
+        ),
+    }
     path = finish(args.out, payload, started)
     meta = json.loads(path.read_text())
-    (args.out / "table1.md").write_text(markdown(rows, f"Scene `{cfg.scene}`, seed {args.seed}, {cfg.trials} trials "
-                                        f"per row, {total:.0f} s wall on {meta['device']['kind']} "
-                                        f"({meta['device']['cpu_count']} CPUs), commit {meta['commit']}."))
+    (args.out / "table1.md").write_text(
+        markdown(
+            rows,
+            f"Scene `{cfg.scene}`, seed {args.seed}, {cfg.trials} trials "
+            f"per row, {total:.0f} s wall on {meta['device']['kind']} "
+            f"({meta['device']['cpu_count']} CPUs), commit {meta['commit']}.",
+        )
+    )
     print((args.out / "table1.md").read_text())
     print(f"wrote {path}")
 

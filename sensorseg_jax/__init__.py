@@ -20,6 +20,7 @@ no method, learner or plotting code:
 
 The face adds no logic: each function is the layer function it names.
 """
+
 __version__ = "0.1.0"
 
 # XLA CPU flag defaults (only when XLA_FLAGS is unset): before anything starts XLA.
@@ -46,6 +47,7 @@ _install_brax_registration()
 
 
 # ---- the public face -----------------------------------------------------------------------
+
 
 def make_scene(name: str = "paper", **options):
     """A scene (simulation engine) by name: "paper" (Simulation II, pure-JAX kinematics),
@@ -142,8 +144,19 @@ _LAZY = {
     "EVENT_NAMES": ("sensorseg_jax.scenes.base", "EVENT_NAMES"),
 }
 
-__all__ = ["make_scene", "make_starts", "Method1Config", "build_method1", "make_build_method1",
-           "method1_summary", "run_trials", "evaluate", "plot_states", "GOAL", "EVENT_NAMES"]
+__all__ = [
+    "make_scene",
+    "make_starts",
+    "Method1Config",
+    "build_method1",
+    "make_build_method1",
+    "method1_summary",
+    "run_trials",
+    "evaluate",
+    "plot_states",
+    "GOAL",
+    "EVENT_NAMES",
+]
 
 
 def __getattr__(name: str):

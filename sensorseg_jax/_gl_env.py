@@ -11,6 +11,7 @@ is not imported yet, it sets MUJOCO_GL=disable (MuJoCo then builds no GL context
 keeps the reason, which `sensing.render.gl_unavailable` reports. Nothing here imports
 PyOpenGL or mujoco.
 """
+
 from __future__ import annotations
 
 import os
@@ -18,9 +19,12 @@ import sys
 
 # The shared libraries each backend's PyOpenGL platform loads (names as in its ctypesloader).
 BACKEND_LIBS = {"osmesa": ("OSMesa",), "egl": ("EGL", "GL")}
-INSTALL_HINT = {"osmesa": "apt-get install libosmesa6", "egl": "a GPU driver with EGL, or apt-get install libegl1"}
+INSTALL_HINT = {
+    "osmesa": "apt-get install libosmesa6",
+    "egl": "a GPU driver with EGL, or apt-get install libegl1",
+}
 
-requested = None     # the MUJOCO_GL value guard() replaced, and why
+requested = None  # the MUJOCO_GL value guard() replaced, and why
 disabled_reason = None
 
 

@@ -25,6 +25,7 @@ One core, one XLA thread
     `one_core_pool(n)` starts n such worker processes, one per core: `experiments.sweep`'s
     local backend runs its batches on them, `experiments.table1` its rows.
 """
+
 from __future__ import annotations
 
 import os
@@ -48,7 +49,11 @@ def _has_avx512() -> bool:
 def apply_default_flags() -> tuple[str, ...]:
     """Set XLA_FLAGS to CPU_FLAGS when unset (see the module docstring); returns what was set."""
     global _applied
-    if "XLA_FLAGS" in os.environ or os.environ.get("SENSORSEG_XLA_DEFAULTS", "1") == "0" or not _has_avx512():
+    if (
+        "XLA_FLAGS" in os.environ
+        or os.environ.get("SENSORSEG_XLA_DEFAULTS", "1") == "0"
+        or not _has_avx512()
+    ):
         return ()
     os.environ["XLA_FLAGS"] = " ".join(CPU_FLAGS)
     _applied = CPU_FLAGS
@@ -100,7 +105,9 @@ def pin_to_one_core(core: int | None = None) -> int | None:
 
 
 def available_cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return (
+        len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    )
 
 
 def worker_count(workers: int, num_jobs: int) -> int:
@@ -133,11 +140,24 @@ def one_core_pool(num_workers: int):
 
     import jax
 
-    ctx = mp.get_context("spawn")   # no fork of a process whose XLA runtime has threads
+    ctx = mp.get_context("spawn")  # no fork of a process whose XLA runtime has threads
     counter = ctx.Value("i", 0)
-    return ProcessPoolExecutor(num_workers, mp_context=ctx, initializer=_init_one_core_worker,
-                               initargs=(counter, jax.config.jax_compilation_cache_dir))
+    return ProcessPoolExecutor(
+        num_workers,
+        mp_context=ctx,
+        initializer=_init_one_core_worker,
+        initargs=(counter, jax.config.jax_compilation_cache_dir),
+    )
 
 
-__all__ = ["CPU_FLAGS", "apply_default_flags", "applied_flags", "enable_compilation_cache", "cache_dir",
-           "pin_to_one_core", "available_cores", "worker_count", "one_core_pool"]
+__all__ = [
+    "CPU_FLAGS",
+    "apply_default_flags",
+    "applied_flags",
+    "enable_compilation_cache",
+    "cache_dir",
+    "pin_to_one_core",
+    "available_cores",
+    "worker_count",
+    "one_core_pool",
+]

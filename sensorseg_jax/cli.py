@@ -13,6 +13,7 @@ exit code 2 (argparse's own convention); a traceback only with `--debug`:
 Used as `if __name__ == "__main__": run_cli(main)`; `main(argv)` itself still raises,
 so tests and notebooks calling `main([...])` see the exception.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,7 +23,7 @@ from pathlib import Path
 
 from sensorseg_jax.params import ParamError
 
-EXIT_USAGE = 2   # what argparse exits with on a bad flag
+EXIT_USAGE = 2  # what argparse exits with on a bad flag
 DEBUG_HELP = "show the full traceback of an error instead of one line"
 
 
@@ -108,7 +109,7 @@ def out_dir(text: str) -> Path:
         raise argparse.ArgumentTypeError("an empty path is not a folder")
     path = Path(text)
     probe = path
-    while not probe.exists():   # nearest existing ancestor (a path that does not exist yet)
+    while not probe.exists():  # nearest existing ancestor (a path that does not exist yet)
         if probe.parent == probe:
             break
         probe = probe.parent
@@ -144,9 +145,23 @@ def run_cli(main, argv=None) -> None:
     except ParamError as err:
         if "--debug" in argv:
             raise
-        print(f"{_prog(main)}: error: {one_line(err)} (--debug shows the traceback)", file=sys.stderr)
+        print(
+            f"{_prog(main)}: error: {one_line(err)} (--debug shows the traceback)", file=sys.stderr
+        )
         sys.exit(EXIT_USAGE)
 
 
-__all__ = ["ArgumentParser", "run_cli", "add_debug_flag", "positive_int", "nonneg_int", "positive_float", "unit_fraction",
-           "seed_list", "out_dir", "one_line", "EXIT_USAGE", "DEBUG_HELP"]
+__all__ = [
+    "ArgumentParser",
+    "run_cli",
+    "add_debug_flag",
+    "positive_int",
+    "nonneg_int",
+    "positive_float",
+    "unit_fraction",
+    "seed_list",
+    "out_dir",
+    "one_line",
+    "EXIT_USAGE",
+    "DEBUG_HELP",
+]

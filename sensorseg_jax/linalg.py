@@ -24,6 +24,7 @@ sensorseg_jax` calls it, so every computation of the package sees it. Only compu
 traced after it see the new lowering. (`sensorseg_jax.scenes.cpu_linalg` is this module
 under its old name.)
 """
+
 from __future__ import annotations
 
 import functools
@@ -43,26 +44,32 @@ def cholesky_unrolled(a):
     for j in range(n):
         s = a[..., :, j]
         for c in cols:
-            s = s - c * c[..., j:j + 1]
-        cols.append(jnp.where(rows >= j, s / jnp.sqrt(s[..., j:j + 1]), 0.0))
+            s = s - c * c[..., j : j + 1]
+        cols.append(jnp.where(rows >= j, s / jnp.sqrt(s[..., j : j + 1]), 0.0))
     return jnp.stack(cols, axis=-1)
 
 
 def triangular_solve_unrolled(a, b, *, left_side, lower, transpose_a, conjugate_a, unit_diagonal):
     """`lax.linalg.triangular_solve` for real a[..., m, m] by substitution (reads one triangle)."""
-    del conjugate_a   # real only
-    if not left_side:   # x op(a) = b  <=>  op(a)^T x^T = b^T
-        x = triangular_solve_unrolled(a, jnp.swapaxes(b, -1, -2), left_side=True, lower=lower,
-                                      transpose_a=not transpose_a, conjugate_a=False,
-                                      unit_diagonal=unit_diagonal)
+    del conjugate_a  # real only
+    if not left_side:  # x op(a) = b  <=>  op(a)^T x^T = b^T
+        x = triangular_solve_unrolled(
+            a,
+            jnp.swapaxes(b, -1, -2),
+            left_side=True,
+            lower=lower,
+            transpose_a=not transpose_a,
+            conjugate_a=False,
+            unit_diagonal=unit_diagonal,
+        )
         return jnp.swapaxes(x, -1, -2)
     m = a.shape[-1]
-    t = jnp.swapaxes(a, -1, -2) if transpose_a else a   # the matrix actually solved with
+    t = jnp.swapaxes(a, -1, -2) if transpose_a else a  # the matrix actually solved with
     forward = lower != transpose_a
     xs = [None] * m
-    for i in (range(m) if forward else range(m - 1, -1, -1)):
+    for i in range(m) if forward else range(m - 1, -1, -1):
         r = b[..., i, :]
-        for k in (range(i) if forward else range(i + 1, m)):
+        for k in range(i) if forward else range(i + 1, m):
             r = r - t[..., i, k, None] * xs[k]
         xs[i] = r if unit_diagonal else r / t[..., i, i, None]
     return jnp.stack(xs, axis=-2)
@@ -112,4 +119,10 @@ def install() -> None:
     _installed = True
 
 
-__all__ = ["install", "lapack_can_deadlock", "cholesky_unrolled", "triangular_solve_unrolled", "MAX_N"]
+__all__ = [
+    "install",
+    "lapack_can_deadlock",
+    "cholesky_unrolled",
+    "triangular_solve_unrolled",
+    "MAX_N",
+]

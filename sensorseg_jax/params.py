@@ -4,8 +4,8 @@ Params are pytrees separate from state (gymnax style): any array-valued field ca
 be swept with `vmap`. Static fields fix shapes or code paths. `validate` gives a
 clear error naming the bad field; it checks concrete values and skips tracers.
 """
-from __future__ import annotations
 
+from __future__ import annotations
 
 import numpy as np
 
@@ -22,11 +22,11 @@ class ParamError(ValueError):
 class CameraParams:
     """Pinhole camera at the robot centre, horizontal, no tilt (paper Fig. 5)."""
 
-    image_width: float = 512.0      # px, origin at the image centre
-    image_height: float = 480.0     # px
-    fov_deg: float = 36.0           # horizontal visual angle
-    height: float = 0.10            # m above the floor: our pick, the paper gives none
-    near: float = 0.01              # m: points closer along the axis are not imaged
+    image_width: float = 512.0  # px, origin at the image centre
+    image_height: float = 480.0  # px
+    fov_deg: float = 36.0  # horizontal visual angle
+    height: float = 0.10  # m above the floor: our pick, the paper gives none
+    near: float = 0.01  # m: points closer along the axis are not imaged
 
     @property
     def focal_px(self):
@@ -44,7 +44,9 @@ def widened(camera: CameraParams, fov_deg: float) -> CameraParams:
     the same x1..x5 in both. For the paper's 36 deg, 512 px camera: 512 tan(fov_deg / 2) / tan(18 deg).
     The camera's own angle gives it back unchanged (the wide-view test, issue 22).
     """
-    if isinstance(fov_deg, (bool, np.bool_)) or not isinstance(fov_deg, (int, float, np.integer, np.floating)):
+    if isinstance(fov_deg, (bool, np.bool_)) or not isinstance(
+        fov_deg, (int, float, np.integer, np.floating)
+    ):
         raise ParamError(f"fov_deg={fov_deg!r} must be a number of degrees in (0, 180)")
     if not (np.isfinite(fov_deg) and 0 < fov_deg < 180):
         raise ParamError(f"fov_deg={fov_deg!r} must be in (0, 180)")
@@ -59,26 +61,26 @@ def widened(camera: CameraParams, fov_deg: float) -> CameraParams:
 class SoccerParams:
     """Simulation II (the `paper` scene). Lengths in m, times in s, speeds in m/s."""
 
-    field_size: float = 3.0             # square field, centred at the origin
-    goal_width: float = 0.9             # posts at x = +-width/2 on the top line y = size/2
+    field_size: float = 3.0  # square field, centred at the origin
+    goal_width: float = 0.9  # posts at x = +-width/2 on the top line y = size/2
     goal_height: float = 0.23
     robot_width: float = 0.31
     robot_length: float = 0.45
-    max_speed: float = 1.1              # wheel (and translation) speed limit
-    max_turn_rate: float = 4.8          # rad/s with the wheels opposite at max_speed
+    max_speed: float = 1.1  # wheel (and translation) speed limit
+    max_turn_rate: float = 4.8  # rad/s with the wheels opposite at max_speed
     ball_diameter: float = 0.09
-    ball_decay: float = 0.8             # ball speed x ball_decay per ball_decay_period ("viscous friction")
+    ball_decay: float = 0.8  # ball speed x ball_decay per ball_decay_period ("viscous friction")
     # Open reading (docs/readings.md, "ball friction"): the paper gives the factor 0.8 but no
     # unit. 0.033 = per tick (a kicked ball stops within ~0.36 m), 1.0 = per second.
-    ball_decay_period: float = 0.033    # s over which the ball's speed is multiplied by ball_decay
-    ball_restitution: float = 1.0       # 1: elastic bounce off the (infinitely heavy) robot
-    tick: float = 0.033                 # one action primitive = one image frame
-    image_delay_ticks: int = 1          # observation lags the world by this many ticks (0 or 1)
-    motor_lag: float = 0.1              # s, first-order time constant of wheel speed
-    trial_ticks: int = 500              # a trial that has not scored by then is a time-out
-    start_margin: float = 0.1           # m between starts (ball, robot centre) and the field edge
+    ball_decay_period: float = 0.033  # s over which the ball's speed is multiplied by ball_decay
+    ball_restitution: float = 1.0  # 1: elastic bounce off the (infinitely heavy) robot
+    tick: float = 0.033  # one action primitive = one image frame
+    image_delay_ticks: int = 1  # observation lags the world by this many ticks (0 or 1)
+    motor_lag: float = 0.1  # s, first-order time constant of wheel speed
+    trial_ticks: int = 500  # a trial that has not scored by then is a time-out
+    start_margin: float = 0.1  # m between starts (ball, robot centre) and the field edge
     camera: CameraParams = CameraParams()
-    substeps: int = static(2)           # integration substeps per tick (ball moves <4 cm each)
+    substeps: int = static(2)  # integration substeps per tick (ball moves <4 cm each)
     primitive_set: str = static("pws8")  # pws8: 3x3 motor pairs without (stop, stop)
     # Open reading (docs/readings.md, "field boundary"): False = an open field, leaving it ends
     # the trial (ball out / robot out); True = walls on the four sides (the goal mouth open):
@@ -92,13 +94,25 @@ class SoccerParams:
         return 2.0 * self.max_speed / self.max_turn_rate
 
     def validate(self) -> "SoccerParams":
-        positive = ("field_size", "goal_width", "goal_height", "robot_width", "robot_length",
-                    "max_speed", "max_turn_rate", "ball_diameter", "tick", "motor_lag",
-                    "ball_decay_period")
+        positive = (
+            "field_size",
+            "goal_width",
+            "goal_height",
+            "robot_width",
+            "robot_length",
+            "max_speed",
+            "max_turn_rate",
+            "ball_diameter",
+            "tick",
+            "motor_lag",
+            "ball_decay_period",
+        )
         for name in positive:
             _check(name, getattr(self, name), lambda v: v > 0, "must be > 0")
         _check("ball_decay", self.ball_decay, lambda v: 0 <= v <= 1, "must be in [0, 1]")
-        _check("ball_restitution", self.ball_restitution, lambda v: 0 <= v <= 1, "must be in [0, 1]")
+        _check(
+            "ball_restitution", self.ball_restitution, lambda v: 0 <= v <= 1, "must be in [0, 1]"
+        )
         _check("image_delay_ticks", self.image_delay_ticks, lambda v: v in (0, 1), "must be 0 or 1")
         _check("trial_ticks", self.trial_ticks, lambda v: v >= 1, "must be >= 1")
         _check("start_margin", self.start_margin, lambda v: v >= 0, "must be >= 0")
@@ -107,22 +121,29 @@ class SoccerParams:
             if np.min(self.field_size) <= robot + 2 * np.max(self.start_margin):
                 raise ParamError(
                     f"field_size={self.field_size} is too small for a robot of diagonal "
-                    f"{robot:.3f} m with start_margin={self.start_margin}")
+                    f"{robot:.3f} m with start_margin={self.start_margin}"
+                )
             if np.max(self.goal_width) >= np.min(self.field_size):
-                raise ParamError(f"goal_width={self.goal_width} must be < field_size={self.field_size}")
+                raise ParamError(
+                    f"goal_width={self.goal_width} must be < field_size={self.field_size}"
+                )
         if self.substeps < 1:
             raise ParamError(f"substeps={self.substeps} must be >= 1")
         if all(map(is_concrete, (self.max_turn_rate, self.tick))):
             # The step turns the heading's cos / sin by series exact up to 1 rad per substep.
             turn = float(np.max(self.max_turn_rate) * np.max(self.tick)) / self.substeps
             if turn > 1.0:
-                raise ParamError(f"max_turn_rate * tick / substeps = {turn:.3f} rad per substep must be <= 1 "
-                                 f"(max_turn_rate={self.max_turn_rate}, tick={self.tick}, "
-                                 f"substeps={self.substeps}): raise substeps")
+                raise ParamError(
+                    f"max_turn_rate * tick / substeps = {turn:.3f} rad per substep must be <= 1 "
+                    f"(max_turn_rate={self.max_turn_rate}, tick={self.tick}, "
+                    f"substeps={self.substeps}): raise substeps"
+                )
         if not isinstance(self.walls, (bool, np.bool_)):
             raise ParamError(f"walls={self.walls!r} must be True or False")
         if self.primitive_set not in PRIMITIVE_SETS:
-            raise ParamError(f"unknown primitive_set={self.primitive_set!r}; known: {PRIMITIVE_SETS}")
+            raise ParamError(
+                f"unknown primitive_set={self.primitive_set!r}; known: {PRIMITIVE_SETS}"
+            )
         cam = self.camera
         for name in ("image_width", "image_height", "near"):
             _check(f"camera.{name}", getattr(cam, name), lambda v: v > 0, "must be > 0")
@@ -146,7 +167,9 @@ class GridParams:
         _check("trial_ticks", self.trial_ticks, lambda v: v >= 1, "must be >= 1")
         if all(map(is_concrete, (self.size, self.goal_radius))):
             if 2 * np.max(self.goal_radius) >= np.min(self.size):
-                raise ParamError(f"goal_radius={self.goal_radius} must be < size/2={np.min(self.size) / 2}")
+                raise ParamError(
+                    f"goal_radius={self.goal_radius} must be < size/2={np.min(self.size) / 2}"
+                )
         return self
 
 
@@ -166,5 +189,12 @@ def _check(name, value, ok, why):
         raise ParamError(f"{name}={value!r} {why}")
 
 
-__all__ = ["CameraParams", "widened", "SoccerParams", "GridParams", "ParamError", "PRIMITIVE_SETS",
-           "check_batch_size"]
+__all__ = [
+    "CameraParams",
+    "widened",
+    "SoccerParams",
+    "GridParams",
+    "ParamError",
+    "PRIMITIVE_SETS",
+    "check_batch_size",
+]

@@ -3,6 +3,7 @@
 Fields are array leaves (so `vmap` can sweep them) unless marked `static()`,
 which makes them hashable metadata that fixes shapes or code paths.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -23,7 +24,7 @@ def pytree_dataclass(cls):
     meta = [f.name for f in fields if f.metadata.get("static", False)]
     data = [f.name for f in fields if not f.metadata.get("static", False)]
     jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
-    if "replace" not in cls.__dict__:   # a class may define its own (e.g. to keep derived fields)
+    if "replace" not in cls.__dict__:  # a class may define its own (e.g. to keep derived fields)
         cls.replace = lambda self, **changes: dataclasses.replace(self, **changes)
     return cls
 

@@ -1,4 +1,5 @@
 """Writing results: atomic JSON (nothing half-written survives a kill) and run metadata."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -55,21 +56,40 @@ def run_metadata() -> dict:
 
     try:
         import brax
+
         brax_version = brax.__version__
     except Exception:  # pragma: no cover - brax is a dependency, but keep metadata robust
         brax_version = None
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent, timeout=5).stdout.strip() or None
+        commit = (
+            subprocess.run(
+                ["git", "rev-parse", "--short", "HEAD"],
+                capture_output=True,
+                text=True,
+                cwd=Path(__file__).parent,
+                timeout=5,
+            ).stdout.strip()
+            or None
+        )
     except Exception:
         commit = None
     dev = jax.devices()[0]
     return {
-        "versions": {"jax": jax.__version__, "mujoco": mujoco.__version__, "brax": brax_version,
-                     "numpy": np.__version__, "python": platform.python_version()},
-        "device": {"platform": dev.platform, "kind": getattr(dev, "device_kind", str(dev)),
-                   "count": jax.device_count(), "cpu_count": os.cpu_count(),
-                   "machine": platform.machine(), "processor": platform.processor() or None},
+        "versions": {
+            "jax": jax.__version__,
+            "mujoco": mujoco.__version__,
+            "brax": brax_version,
+            "numpy": np.__version__,
+            "python": platform.python_version(),
+        },
+        "device": {
+            "platform": dev.platform,
+            "kind": getattr(dev, "device_kind", str(dev)),
+            "count": jax.device_count(),
+            "cpu_count": os.cpu_count(),
+            "machine": platform.machine(),
+            "processor": platform.processor() or None,
+        },
         "commit": commit,
     }
 
@@ -80,7 +100,9 @@ def fingerprint(spec: Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def load_or_run(path: str | os.PathLike, spec: Any, compute: Callable[[], dict], fresh: bool = False) -> dict:
+def load_or_run(
+    path: str | os.PathLike, spec: Any, compute: Callable[[], dict], fresh: bool = False
+) -> dict:
     """Resume: the result saved at `path` if it was made from the same `spec`, else
     `compute()`, saved at once (atomically) with the spec's fingerprint."""
     path, fp = Path(path), fingerprint(spec)

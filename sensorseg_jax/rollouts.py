@@ -8,6 +8,7 @@ per env: the sum is the robot time the batch used (the paper's search time).
 `record_rollout` runs a fixed number of ticks with `lax.scan` and returns every
 tick's observation, for methods that learn from trajectories.
 """
+
 from __future__ import annotations
 
 from typing import Any, Callable
@@ -32,10 +33,10 @@ def never_stop(obs: Obs, args: Any) -> jnp.ndarray:
 
 @pytree_dataclass
 class RolloutResult:
-    start_obs: Obs          # the observation the primitive was chosen on
-    final: SceneState       # state when the rollout ended
-    ticks: jnp.ndarray      # i32 ticks simulated by this env
-    outcome: jnp.ndarray    # i32 REACHED / GOAL_SCORED / FAILED / EXPIRED
+    start_obs: Obs  # the observation the primitive was chosen on
+    final: SceneState  # state when the rollout ended
+    ticks: jnp.ndarray  # i32 ticks simulated by this env
+    outcome: jnp.ndarray  # i32 REACHED / GOAL_SCORED / FAILED / EXPIRED
 
     @property
     def success(self):
@@ -44,14 +45,26 @@ class RolloutResult:
 
 
 def _outcome(state: SceneState, stopped, ticks, max_ticks):
-    return jnp.where(stopped, REACHED,
-                     jnp.where(state.event == GOAL, GOAL_SCORED,
-                               jnp.where(state.event != RUNNING, FAILED, EXPIRED))).astype(jnp.int32)
+    return jnp.where(
+        stopped,
+        REACHED,
+        jnp.where(
+            state.event == GOAL, GOAL_SCORED, jnp.where(state.event != RUNNING, FAILED, EXPIRED)
+        ),
+    ).astype(jnp.int32)
 
 
-def repeat_primitive(scene: Scene, params, state: SceneState, primitive, max_ticks,
-                     stop_fn: StopFn = never_stop, stop_args: Any = None) -> RolloutResult:
+def repeat_primitive(
+    scene: Scene,
+    params,
+    state: SceneState,
+    primitive,
+    max_ticks,
+    stop_fn: StopFn = never_stop,
+    stop_args: Any = None,
+) -> RolloutResult:
     """One env: step `primitive` until stop_fn, an event, or `max_ticks` (at least one tick)."""
+
     def cond(carry):
         s, n, stopped = carry
         return (~stopped) & (s.event == RUNNING) & (n < max_ticks)
@@ -63,20 +76,41 @@ def repeat_primitive(scene: Scene, params, state: SceneState, primitive, max_tic
         return s, n + 1, stopped
 
     final, ticks, stopped = jax.lax.while_loop(cond, body, (state, jnp.int32(0), jnp.bool_(False)))
-    return RolloutResult(start_obs=state.obs, final=final, ticks=ticks,
-                         outcome=_outcome(final, stopped, ticks, max_ticks))
+    return RolloutResult(
+        start_obs=state.obs,
+        final=final,
+        ticks=ticks,
+        outcome=_outcome(final, stopped, ticks, max_ticks),
+    )
 
 
-def batch_rollout(scene: Scene, params, states: SceneState, primitives, max_ticks,
-                  stop_fn: StopFn = never_stop, stop_args: Any = None) -> RolloutResult:
+def batch_rollout(
+    scene: Scene,
+    params,
+    states: SceneState,
+    primitives,
+    max_ticks,
+    stop_fn: StopFn = never_stop,
+    stop_args: Any = None,
+) -> RolloutResult:
     """`repeat_primitive` over a leading env axis of `states` and `primitives`."""
-    return jax.vmap(lambda s, a: repeat_primitive(scene, params, s, a, max_ticks, stop_fn, stop_args))(
-        states, primitives)
+    return jax.vmap(
+        lambda s, a: repeat_primitive(scene, params, s, a, max_ticks, stop_fn, stop_args)
+    )(states, primitives)
 
 
-def random_rollouts(scene: Scene, params, key, num_envs: int, max_ticks, stop_fn: StopFn = never_stop,
-                    stop_args: Any = None, observed: bool = True, start_filter: StopFn | None = None,
-                    starts: SceneState | None = None):
+def random_rollouts(
+    scene: Scene,
+    params,
+    key,
+    num_envs: int,
+    max_ticks,
+    stop_fn: StopFn = never_stop,
+    stop_args: Any = None,
+    observed: bool = True,
+    start_filter: StopFn | None = None,
+    starts: SceneState | None = None,
+):
     """Random starts, a uniformly random primitive each, repeated until the predicate.
 
     Starts are fresh resets, or the given `starts` (then `num_envs` must match);
@@ -92,11 +126,14 @@ def random_rollouts(scene: Scene, params, key, num_envs: int, max_ticks, stop_fn
         keep = keep & ~jax.vmap(lambda o: start_filter(o, stop_args))(states.obs)
     limit = jnp.where(keep, max_ticks, 0)
     result = jax.vmap(lambda s, a, n: repeat_primitive(scene, params, s, a, n, stop_fn, stop_args))(
-        states, primitives, limit)
+        states, primitives, limit
+    )
     return result, primitives, keep
 
 
-def record_runs(scene: Scene, params, key, num_envs: int, num_ticks: int, keep: Callable = lambda s: s):
+def record_runs(
+    scene: Scene, params, key, num_envs: int, num_ticks: int, keep: Callable = lambda s: s
+):
     """`num_envs` runs, each of one random primitive repeated `num_ticks` ticks from a fresh start.
 
     Returns (keep(start state), keep(state) after each tick stacked to [num_ticks,

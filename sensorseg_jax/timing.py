@@ -14,21 +14,24 @@ per-event sums may overlap. `run_s` is wall minus compile; `cpu_s` is this proce
 time (all threads), steadier than wall on a shared machine. `phase` outside an active timer does nothing. Timers nest (an inner phase
 counts in every enclosing timer's phase of that name).
 """
+
 from __future__ import annotations
 
 import contextlib
 import threading
 import time
 
-_EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
-           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
-           "/jax/core/compile/backend_compile_duration": "backend_compile_s"}
+_EVENTS = {
+    "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+    "/jax/core/compile/backend_compile_duration": "backend_compile_s",
+}
 _CACHE_HIT = "/jax/compilation_cache/cache_retrieval_time_sec"
 _totals = {"trace_s": 0.0, "lower_s": 0.0, "backend_compile_s": 0.0, "cache_hits": 0}
 _lock = threading.Lock()
 _installed = False
 _active: list["PhaseTimer"] = []
-_spans: list[tuple[float, float]] = []   # (start, end) in time.time() of every compile event
+_spans: list[tuple[float, float]] = []  # (start, end) in time.time() of every compile event
 
 
 def _listener(event, duration, **_):
@@ -104,9 +107,18 @@ class PhaseTimer:
         wall = getattr(self, "_wall", None) or time.perf_counter() - self._t0
         comp = compile_seconds_between(self._e0, getattr(self, "_e1", None) or time.time())
         d = {k: c1[k] - self._c0[k] for k in _totals}
-        phases = {name: {**p, "run_s": p["wall_s"] - p["compile_s"]} for name, p in self.phases.items()}
+        phases = {
+            name: {**p, "run_s": p["wall_s"] - p["compile_s"]} for name, p in self.phases.items()
+        }
         cpu = getattr(self, "_cpu", None) or time.process_time() - self._p0
-        return {"wall_s": wall, "cpu_s": cpu, "compile_s": comp, "run_s": wall - comp, **d, "phases": phases}
+        return {
+            "wall_s": wall,
+            "cpu_s": cpu,
+            "compile_s": comp,
+            "run_s": wall - comp,
+            **d,
+            "phases": phases,
+        }
 
 
 @contextlib.contextmanager

@@ -1,4 +1,5 @@
 """Checks every physics engine of the soccer scene must pass (shared by its test files)."""
+
 import numpy as np
 
 from sensorseg_jax.learning.evaluation import evaluate, make_starts

@@ -1,4 +1,5 @@
 """The C reference step of `benchmarks.throughput` and the JAX paper scene agree tick by tick."""
+
 from __future__ import annotations
 
 import jax
@@ -14,11 +15,13 @@ from tests.test_numpy_step import _starts
 
 SCENE = PaperScene()
 # Only a missing compiler skips: a step.c that does not compile (or load) fails the tests below.
-pytestmark = pytest.mark.skipif(c_step.compiler() is None, reason="no C compiler ($CC, default cc, not on PATH)")
+pytestmark = pytest.mark.skipif(
+    c_step.compiler() is None, reason="no C compiler ($CC, default cc, not on PATH)"
+)
 
 
 def test_step_c_compiles_and_loads():
-    c_step.build()    # raises with the compiler's message when step.c does not compile
+    c_step.build()  # raises with the compiler's message when step.c does not compile
     assert c_step.load() is not None, c_step.why_not()
 
 
@@ -32,36 +35,45 @@ def _compare(got, ref, tie, k):
     same = got["visible"] == ref["visible"]
     assert same.mean() > 0.999, f"tick {k}"
     both = np.repeat(same.all(1, keepdims=True), 5, 1)
-    np.testing.assert_allclose(got["x"][both], ref["x"][both], rtol=1e-4, atol=1e-3, err_msg=f"x tick {k}")
+    np.testing.assert_allclose(
+        got["x"][both], ref["x"][both], rtol=1e-4, atol=1e-3, err_msg=f"x tick {k}"
+    )
     tie |= got["visible"] & (np.abs(got["x"][:, [1, 3]]) < 1e-2)
     ok = same & ~tie
     np.testing.assert_array_equal(got["side"][ok], ref["side"][ok])
 
 
-@pytest.mark.parametrize("delay,walls,decay_period", [(1, False, 0.033), (0, False, 0.033), (1, True, 1.0)])
+@pytest.mark.parametrize(
+    "delay,walls,decay_period", [(1, False, 0.033), (0, False, 0.033), (1, True, 1.0)]
+)
 def test_c_step_matches_the_jax_step(delay, walls, decay_period):
     """Each tick from the same state (the JAX one), then the C state runs on for 12 ticks alone."""
-    params = SCENE.default_params().replace(image_delay_ticks=delay, walls=walls,
-                                            ball_decay_period=decay_period).validate()
+    params = (
+        SCENE.default_params()
+        .replace(image_delay_ticks=delay, walls=walls, ball_decay_period=decay_period)
+        .validate()
+    )
     n, ticks = 512, 12
     state = _starts(jax.random.PRNGKey(delay), params, n)
-    if walls:   # push some envs against the walls and the goal line
+    if walls:  # push some envs against the walls and the goal line
         w = state.world
         state = state.replace(world=w.replace(ball_xy=w.ball_xy * 1.3, robot_xy=w.robot_xy * 1.2))
     ref = CPaperStep(params)
     free = from_jax_state(state)
-    prims = np.asarray(jax.random.randint(jax.random.PRNGKey(9), (ticks, n), 0, SCENE.num_primitives), np.int32)
+    prims = np.asarray(
+        jax.random.randint(jax.random.PRNGKey(9), (ticks, n), 0, SCENE.num_primitives), np.int32
+    )
     step = jax.jit(SCENE.step_batch)
-    tie, tie_free = np.zeros((n, 2), bool), np.zeros((n, 2), bool)
+    tie = np.zeros((n, 2), bool)
     contacts = 0
     for k in range(ticks):
-        synced = from_jax_state(state)               # the same tick from the same state
+        synced = from_jax_state(state)  # the same tick from the same state
         state = step(state, jnp.asarray(prims[k]), params)
         ref.run(synced, prims[k])
         got = numpy_layout(state, np.float32)
         _compare(got, as_numpy_state(synced), tie, k)
         before = free["bvx"].copy()
-        ref.run(free, prims[k])                      # the C state on its own
+        ref.run(free, prims[k])  # the C state on its own
         contacts += int(np.sum(np.abs(free["bvx"] - before * 0.8) > 1e-3))
         free_np = as_numpy_state(free)
         np.testing.assert_allclose(got["robot_xy"], free_np["robot_xy"], atol=2e-4)

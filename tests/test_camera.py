@@ -4,6 +4,7 @@ The reference below never uses `to_camera` or the segment clipping of the model:
 takes bearings with atan2, finds where the goal line leaves the view by casting the
 two edge rays of the 36 deg frustum, and projects with f * tan(bearing).
 """
+
 from __future__ import annotations
 
 import jax
@@ -37,7 +38,7 @@ def ref_ball(robot, theta, ball, p=P):
     r = 0.5 * p.ball_diameter
     if depth <= p.camera.near:
         return None
-    u = -F * np.tan(phi)                       # image u grows to the right
+    u = -F * np.tan(phi)  # image u grows to the right
     r_px = F * r / depth
     v = F * (r - p.camera.height) / depth
     if abs(u) - r_px >= 256.0 or abs(v) - r_px >= 240.0:
@@ -105,8 +106,11 @@ def _edge_poses(rng, n):
 
 
 def _check_against_reference(robot, theta, ball):
-    view = _project(jnp.asarray(robot, jnp.float32), jnp.asarray(theta, jnp.float32),
-                    jnp.asarray(ball, jnp.float32))
+    view = _project(
+        jnp.asarray(robot, jnp.float32),
+        jnp.asarray(theta, jnp.float32),
+        jnp.asarray(ball, jnp.float32),
+    )
     x, vis = np.asarray(view.x, float), np.asarray(view.visible)
     counts = dict(ball=0, ball_partial=0, goal=0, goal_cut=0, goal_both_cut=0)
     for i in range(len(theta)):
@@ -141,23 +145,26 @@ def test_features_match_ray_geometry_on_random_poses():
 
 def test_features_match_ray_geometry_at_image_edges():
     counts = _check_against_reference(*_edge_poses(np.random.default_rng(1), 2000))
-    assert counts["ball_partial"] > 200, counts     # ball seen with part of it outside the image
-    assert counts["goal_cut"] > 200, counts         # one end of the goal is the image edge
-    assert counts["goal"] < 1900, counts            # and some goals are just out of view
+    assert counts["ball_partial"] > 200, counts  # ball seen with part of it outside the image
+    assert counts["goal_cut"] > 200, counts  # one end of the goal is the image edge
+    assert counts["goal"] < 1900, counts  # and some goals are just out of view
 
 
 def test_partial_ball_visibility_matches_angular_extent():
     """The pixel-disc test of visibility agrees with the ball's true angular extent up to a few px."""
     rng = np.random.default_rng(2)
     robot, theta, ball = _edge_poses(rng, 3000)
-    view = _project(jnp.asarray(robot, jnp.float32), jnp.asarray(theta, jnp.float32),
-                    jnp.asarray(ball, jnp.float32))
+    view = _project(
+        jnp.asarray(robot, jnp.float32),
+        jnp.asarray(theta, jnp.float32),
+        jnp.asarray(ball, jnp.float32),
+    )
     vis = np.asarray(view.visible[:, 0])
     for i in range(len(theta)):
         phi, dist = _bearing(robot[i], theta[i], ball[i])
         beta = np.arcsin(0.5 * P.ball_diameter / dist)
-        inner_edge = abs(phi) - beta           # angle of the ball's edge nearest the axis
-        if abs(inner_edge - HALF) > np.deg2rad(0.5):   # 0.5 deg ~ 11 px
+        inner_edge = abs(phi) - beta  # angle of the ball's edge nearest the axis
+        if abs(inner_edge - HALF) > np.deg2rad(0.5):  # 0.5 deg ~ 11 px
             assert vis[i] == (inner_edge < HALF), (i, np.rad2deg(inner_edge))
 
 
@@ -168,8 +175,11 @@ def test_x1_inversely_proportional_to_depth():
     lateral = np.where(np.arange(40) % 2 == 0, 0.0, 0.25 * depth)  # on the axis and 14 deg off it
     ball = np.stack([lateral, depth - 1.4], 1)
     robot[:, 1] = -1.4
-    view = _project(jnp.asarray(robot, jnp.float32), jnp.asarray(theta, jnp.float32),
-                    jnp.asarray(ball, jnp.float32))
+    view = _project(
+        jnp.asarray(robot, jnp.float32),
+        jnp.asarray(theta, jnp.float32),
+        jnp.asarray(ball, jnp.float32),
+    )
     x1 = np.asarray(view.x[:, 0], float)
     assert np.all(np.asarray(view.visible[:, 0]))
     np.testing.assert_allclose(x1 * depth, F * P.ball_diameter, rtol=1e-5)
@@ -177,11 +187,14 @@ def test_x1_inversely_proportional_to_depth():
 
 
 def test_goal_not_visible_facing_away_and_ball_behind_not_visible():
-    thetas = np.linspace(-np.pi + 0.4, -0.4, 25)          # facing down the field, away from the goal
+    thetas = np.linspace(-np.pi + 0.4, -0.4, 25)  # facing down the field, away from the goal
     robot = np.zeros((25, 2))
-    ball = -0.5 * np.stack([np.cos(thetas), np.sin(thetas)], 1)   # 0.5 m behind the camera
-    view = _project(jnp.asarray(robot, jnp.float32), jnp.asarray(thetas, jnp.float32),
-                    jnp.asarray(ball, jnp.float32))
+    ball = -0.5 * np.stack([np.cos(thetas), np.sin(thetas)], 1)  # 0.5 m behind the camera
+    view = _project(
+        jnp.asarray(robot, jnp.float32),
+        jnp.asarray(thetas, jnp.float32),
+        jnp.asarray(ball, jnp.float32),
+    )
     assert not np.any(np.asarray(view.visible))
     np.testing.assert_array_equal(np.asarray(view.x), 0.0)
     # The ball far to one side: outside the 36 deg view though in front.
@@ -205,7 +218,11 @@ def test_facing_the_goal_centred():
 
 def _mirror_check(robot, theta, ball):
     mr, mt, mb = robot * np.array([-1.0, 1.0]), _wrap(np.pi - theta), ball * np.array([-1.0, 1.0])
-    args = lambda r, t, b: (jnp.asarray(r, jnp.float32), jnp.asarray(t, jnp.float32), jnp.asarray(b, jnp.float32))
+    args = lambda r, t, b: (
+        jnp.asarray(r, jnp.float32),
+        jnp.asarray(t, jnp.float32),
+        jnp.asarray(b, jnp.float32),
+    )
     a, b = _project(*args(robot, theta, ball)), _project(*args(mr, mt, mb))
     np.testing.assert_array_equal(np.asarray(a.visible), np.asarray(b.visible))
     sign = np.array([1.0, -1.0, 1.0, -1.0, -1.0])
@@ -229,7 +246,9 @@ def test_mirror_symmetry_negates_x2_x4_x5_and_flips_lost_side():
 def test_lost_side_is_remembered():
     """Lost to the right: the side stays +1 while the ball is out of view, and follows it when seen."""
     robot, ball = jnp.array([0.0, -1.0]), jnp.array([0.0, 0.0])
-    seen_right = project_scene(robot, jnp.float32(np.pi / 2 + 0.25), ball, P)  # ball right of centre
+    seen_right = project_scene(
+        robot, jnp.float32(np.pi / 2 + 0.25), ball, P
+    )  # ball right of centre
     assert bool(seen_right.visible[0]) and float(seen_right.x[1]) > 0
     obs = update_memory(None, seen_right)
     away = project_scene(robot, jnp.float32(np.pi / 2 + 1.2), ball, P)

@@ -1,4 +1,5 @@
 """The ceiling ladder: the rungs' schema on smoke budgets, resume, and the controllers."""
+
 import json
 
 import jax
@@ -51,7 +52,15 @@ def _check_schema(out, res, names):
         assert f["goal"] + f["ball_out"] + f["robot_out"] + f["timeout"] == rung["trials"] == TRIALS
         assert f["timeout_loop"] + f["timeout_stuck"] + f["timeout_other"] == f["timeout"]
         assert f["goal"] == round(rung["success_rate"] * TRIALS)
-    for key in ("config", "seed", "budgets", "wall_seconds", "total_wall_seconds", "versions", "commit"):
+    for key in (
+        "config",
+        "seed",
+        "budgets",
+        "wall_seconds",
+        "total_wall_seconds",
+        "versions",
+        "commit",
+    ):
         assert key in res
     assert res["seed"] == 2 and set(res["wall_seconds"]) == set(names)
     assert len({r["starts_digest"] for r in res["rungs"]}) == 1
@@ -118,7 +127,7 @@ def test_dead_reckoning_follows_the_scene():
     @jax.jit
     def follow(prims):
         state = SCENE.state_at((0.0, -0.5), 0.3, (1.2, -1.2), PARAMS)
-        point = jnp.array([1.0, 0.5])                         # a world point, in the robot frame
+        point = jnp.array([1.0, 0.5])  # a world point, in the robot frame
         c, s = jnp.cos(0.3), jnp.sin(0.3)
         world_point = state.world.robot_xy + jnp.array([[c, -s], [s, c]]) @ point
 
@@ -139,12 +148,17 @@ def test_fine_grid_states():
     lows, highs = np.array([0, -270, 0, -256, -1.0]), np.array([270, 270, 480, 256, 1.0])
     x = rng.uniform(lows, highs, size=(40000, 5)).astype(np.float32)
     grid = FG.FineGrid.from_quantiles(x, np.ones((40000, 2), bool), levels=4)
-    assert grid.num_states == 18 * 66 and grid.num_observed_states == 4 ** 5
+    assert grid.num_states == 18 * 66 and grid.num_observed_states == 4**5
     assert np.all(np.diff(np.asarray(grid.cuts), axis=1) >= 0)
     vis, side = jnp.ones(2, bool), jnp.ones(2, jnp.int32)
-    states = np.asarray(jax.vmap(lambda xx: FG.fine_state(grid, Obs(xx, vis, side)))(jnp.asarray(x)))
-    assert len(np.unique(states)) == 4 ** 5          # every observed cell is reached
-    lost = [int(FG.fine_state(grid, Obs(jnp.zeros(5), jnp.array([False, v]), jnp.array([s, 1]))))
-            for v in (True, False) for s in (-1, 1)]
+    states = np.asarray(
+        jax.vmap(lambda xx: FG.fine_state(grid, Obs(xx, vis, side)))(jnp.asarray(x))
+    )
+    assert len(np.unique(states)) == 4**5  # every observed cell is reached
+    lost = [
+        int(FG.fine_state(grid, Obs(jnp.zeros(5), jnp.array([False, v]), jnp.array([s, 1]))))
+        for v in (True, False)
+        for s in (-1, 1)
+    ]
     assert len(set(lost)) == 4 and not set(lost) & set(states.tolist())
     assert max(lost) < grid.num_states

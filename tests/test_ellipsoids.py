@@ -1,5 +1,5 @@
 """Concentration ellipsoids: fitting recovers a known ellipsoid, membership and the overlap rule."""
-import jax
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -21,23 +21,31 @@ def make(means, covs, rank=None):
     covs = jnp.asarray(covs, jnp.float32)
     whiten = jnp.linalg.inv(jnp.linalg.cholesky(covs))
     k = means.shape[0]
-    return E.Ellipsoids(mean=means, cov=covs, whiten=whiten, active=jnp.ones(k, bool),
-                        rank=jnp.zeros(k, jnp.int32) if rank is None else jnp.asarray(rank, jnp.int32))
+    return E.Ellipsoids(
+        mean=means,
+        cov=covs,
+        whiten=whiten,
+        active=jnp.ones(k, bool),
+        rank=jnp.zeros(k, jnp.int32) if rank is None else jnp.asarray(rank, jnp.int32),
+    )
 
 
 @pytest.mark.parametrize("m", [2, 5])
 def test_fit_to_uniform_samples_recovers_the_boundary(m):
     rng = np.random.default_rng(m)
     a = rng.normal(size=(m, m))
-    shape = a @ a.T + m * np.eye(m)          # the true ellipsoid's matrix
+    shape = a @ a.T + m * np.eye(m)  # the true ellipsoid's matrix
     centre = rng.normal(size=m) * 10
     pts = uniform_in_ellipsoid(rng, 200_000, centre, shape)
-    mean, cov, whiten, ok = E.fit(jnp.asarray(pts, jnp.float32), jnp.ones(len(pts), bool),
-                                  scale=np.ones(m), ridge=0.0)
+    mean, cov, whiten, ok = E.fit(
+        jnp.asarray(pts, jnp.float32), jnp.ones(len(pts), bool), scale=np.ones(m), ridge=0.0
+    )
     assert bool(ok)
     np.testing.assert_allclose(np.asarray(mean), centre, atol=0.05 * np.sqrt(np.diag(shape)).max())
     # Boundary (x-mu)^T Sigma^-1 (x-mu) = m + 2  <=>  shape matrix (m + 2) Sigma.
-    np.testing.assert_allclose((m + 2) * np.asarray(cov), shape, rtol=0.03, atol=0.03 * np.abs(shape).max())
+    np.testing.assert_allclose(
+        (m + 2) * np.asarray(cov), shape, rtol=0.03, atol=0.03 * np.abs(shape).max()
+    )
     # Points on the true boundary sit at Delta = m + 2 of the fitted ellipsoid.
     ell = make(mean[None], cov[None])
     d = rng.normal(size=(50, m))
@@ -60,7 +68,7 @@ def test_whitened_distance_matches_the_precision_form():
 
 
 def test_degenerate_clusters_are_guarded():
-    pts = jnp.zeros((3, 5))                      # fewer points than needed
+    pts = jnp.zeros((3, 5))  # fewer points than needed
     *_, ok = E.fit(pts, jnp.ones(3, bool), scale=np.ones(5))
     assert not bool(ok)
     pts = jnp.asarray(np.random.default_rng(0).normal(size=(100, 5)), jnp.float32).at[:, 2].set(4.0)
@@ -80,13 +88,13 @@ def test_overlap_rule_picks_the_smaller_mahalanobis_distance():
     assert np.all(delta <= 4.0) and delta[0] < delta[1]
     slot, inside = E.classify(ells, x)
     assert bool(inside) and int(slot) == 0
-    x = jnp.array([1.0, 0.1])                    # at the narrow centre: the narrow one wins
+    x = jnp.array([1.0, 0.1])  # at the narrow centre: the narrow one wins
     assert int(E.classify(ells, x)[0]) == 1
 
 
 def test_lower_rank_owns_overlaps_and_outside_points_take_the_nearest():
     ells = make([[0.0, 0.0], [0.5, 0.0]], [np.eye(2) * 4.0, np.eye(2) * 4.0], rank=[2, 1])
-    slot, inside = E.classify(ells, jnp.array([0.0, 0.0]))   # nearer slot 0, but slot 1 ranks first
+    slot, inside = E.classify(ells, jnp.array([0.0, 0.0]))  # nearer slot 0, but slot 1 ranks first
     assert bool(inside) and int(slot) == 1
     slot, inside = E.classify(ells, jnp.array([-40.0, 0.0]))
     assert not bool(inside) and int(slot) == 0
@@ -98,5 +106,6 @@ def test_inactive_slots_are_ignored_and_compact_keeps_the_union():
     assert not bool(E.inside_any(ells, jnp.array([0.0, 0.0])))
     small = E.compact(ells, 2)
     pts = jnp.asarray(np.random.default_rng(0).uniform(-5, 25, size=(500, 2)), jnp.float32)
-    np.testing.assert_array_equal(np.asarray(E.inside_any_batch(small, pts)),
-                                  np.asarray(E.inside_any_batch(ells, pts)))
+    np.testing.assert_array_equal(
+        np.asarray(E.inside_any_batch(small, pts)), np.asarray(E.inside_any_batch(ells, pts))
+    )

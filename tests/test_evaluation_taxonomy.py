@@ -1,4 +1,5 @@
 """The failure taxonomy of the evaluation harness: stuck / loop / other time-outs."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -63,13 +64,15 @@ def test_each_hand_made_behaviour_lands_in_its_kind(mixed):
     final, recent, modes = mixed
     assert set(modes.tolist()) == {0, 1, 2, 3}, "the starts should exercise every behaviour"
     timed_out = np.asarray(final.event) == ev.TIMEOUT
-    assert timed_out[modes != 2].all()       # turning in place never ends a trial
+    assert timed_out[modes != 2].all()  # turning in place never ends a trial
     stuck, loop, other = ev.timeout_kinds(recent, final.t, timed_out)
     assert loop[modes == 0].all() and not loop[modes != 0].any()
     assert stuck[modes == 1].all() and not stuck[modes != 1].any()
     assert other[(modes >= 2) & timed_out].all() and not other[modes <= 1].any()
     tax = ev.summarize(final, recent)["taxonomy"]
-    assert tax["timeout_loop"] == int((modes == 0).sum()) and tax["timeout_stuck"] == int((modes == 1).sum())
+    assert tax["timeout_loop"] == int((modes == 0).sum()) and tax["timeout_stuck"] == int(
+        (modes == 1).sum()
+    )
 
 
 def test_recording_leaves_the_final_states_unchanged(mixed):
@@ -78,16 +81,16 @@ def test_recording_leaves_the_final_states_unchanged(mixed):
     for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(final)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert recent.shape == (N, ev.RECENT_WINDOW) and recent.dtype == jnp.int8
-    out = ev.summarize(plain)                # no record: the kinds are left open
+    out = ev.summarize(plain)  # no record: the kinds are left open
     assert out["taxonomy"]["timeout_loop"] is None and out["taxonomy"]["timeout_stuck"] is None
 
 
 def test_window_stats_on_hand_made_records():
     w = ev.RECENT_WINDOW
     rec = np.zeros((4, w), np.int8)
-    rec[0] = 3                               # one primitive throughout
-    rec[1, ::2], rec[1, 1::2] = 6, 7         # alternating every tick
-    rec[2] = np.arange(w) % 5                # five primitives
+    rec[0] = 3  # one primitive throughout
+    rec[1, ::2], rec[1, 1::2] = 6, 7  # alternating every tick
+    rec[2] = np.arange(w) % 5  # five primitives
     rec[3, :10] = [1, 2, 1, 2, 1, 0, 0, 0, 0, 0]  # a 10-tick trial: slots 0..9
     ticks = np.array([500, 500, 500, 10])
     distinct, switches = ev.window_stats(rec, ticks)
@@ -103,7 +106,7 @@ def test_window_is_read_in_time_order_from_the_ring():
     # t = 70: slots 6..63 hold ticks 6..63 and slots 0..5 hold ticks 64..69
     w = ev.RECENT_WINDOW
     rec = np.full((1, w), 6, np.int8)
-    rec[0, :6] = 7                           # the last 6 ticks switched to spin_right
+    rec[0, :6] = 7  # the last 6 ticks switched to spin_right
     distinct, switches = ev.window_stats(rec, np.array([70]))
     assert distinct.tolist() == [2] and switches.tolist() == [1]
 

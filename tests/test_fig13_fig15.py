@@ -1,5 +1,6 @@
 """Fig. 15's change of world and its recovery measure; Fig. 13's diagnosis of timed-out trials
 (the cycle detector behind the README's loop claims). Hand-made inputs, small budgets."""
+
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -17,6 +18,7 @@ from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.scenes.base import GOAL, TIMEOUT
 
 # --- Fig. 15: the world changes at change_trial ----------------------------------------------------
+
 
 class _Stop(Exception):
     pass
@@ -38,15 +40,20 @@ def test_fig15_doubles_the_ball_and_nothing_else_from_change_trial(monkeypatch, 
     assert after.replace(ball_diameter=params.ball_diameter) == params
 
 
-@pytest.mark.slow   # compiles a method 2 trainer (~30 s); the wiring test above runs by default
+@pytest.mark.slow  # compiles a method 2 trainer (~30 s); the wiring test above runs by default
 def test_the_trainer_switches_to_params_after_at_change_trial():
     """Trials 0 .. change_trial - 1 run in `params`, the rest in `params_after` (here: a one-tick
     time limit, so every trial from the change on is a one-tick time-out)."""
-    cfg = m2.Method2Config(num_trials=6, data_capacity=128, region_capacity=6, max_splits=2, max_action_ticks=20)
+    cfg = m2.Method2Config(
+        num_trials=6, data_capacity=128, region_capacity=6, max_splits=2, max_action_ticks=20
+    )
     scene = make_scene("paper")
     params = scene.default_params().replace(trial_ticks=60)
-    _, metrics = jax.jit(m2.make_train(cfg, scene, params, params_after=params.replace(trial_ticks=1),
-                                       change_trial=3))(jax.random.PRNGKey(0))
+    _, metrics = jax.jit(
+        m2.make_train(
+            cfg, scene, params, params_after=params.replace(trial_ticks=1), change_trial=3
+        )
+    )(jax.random.PRNGKey(0))
     ticks, event = np.asarray(metrics.ticks), np.asarray(metrics.event)
     assert np.all(ticks[3:] == 1) and np.all(event[3:] == TIMEOUT), (ticks, event)
     assert np.all(ticks[:3] > 1), ticks
@@ -58,7 +65,11 @@ def test_recovery_on_hand_made_success_sequences():
     # a perfect learner drops to 0 at the change and is back after 8 trials (windows of 4)
     s = [1] * 8 + [0, 0, 0, 0, 1, 1, 1, 1, 1, 1]
     r = f15.recovery(s, change_trial=8, window=4)
-    assert r["rate_before"] == 1.0 and r["rate_first_window_after"] == 0.0 and r["rate_min_after"] == 0.0
+    assert (
+        r["rate_before"] == 1.0
+        and r["rate_first_window_after"] == 0.0
+        and r["rate_min_after"] == 0.0
+    )
     assert r["trials_to_min"] == 4 and r["dropped"]
     assert r["recovered_after_trials"] == 8 and r["recovered_within_noise_after_trials"] == 8
     assert r["recovered_80_after_trials"] == 8 and r["recovered_80_at_trial"] == 16
@@ -67,7 +78,11 @@ def test_recovery_on_hand_made_success_sequences():
     s = [1] * 8 + [0, 0, 0, 0, 1, 1, 1, 0, 1, 1, 1, 0]
     r = f15.recovery(s, change_trial=8, window=4, share=0.7)
     assert r["recovered_after_trials"] is None and r["recovered_within_noise_after_trials"] is None
-    assert r["recovered_80_after_trials"] == 7 and r["recovered_80_at_trial"] == 15 and r["share"] == 0.7
+    assert (
+        r["recovered_80_after_trials"] == 7
+        and r["recovered_80_at_trial"] == 15
+        and r["share"] == 0.7
+    )
     # a learner the change does not touch: no drop beyond two standard errors of the rate before
     s = [1, 0] * 4 + [0, 1] * 4
     r = f15.recovery(s, change_trial=8, window=4)
@@ -75,6 +90,7 @@ def test_recovery_on_hand_made_success_sequences():
 
 
 # --- Fig. 13: timed-out trials read as cycles of (state, action) -----------------------------------
+
 
 def _traces():
     """Four trials of 24 ticks: a period-2 loop, a period-1 loop, a wander (all time-outs), a goal.

@@ -1,4 +1,5 @@
 """Simulation I: unit moves, walls, the goal circle, resets, time-out."""
+
 from __future__ import annotations
 
 import jax
@@ -37,7 +38,12 @@ def test_each_primitive_moves_one_step_and_obs_is_the_position():
 
 
 def test_walls_stop_moves_at_the_edge():
-    for xy, prim in (([0.0, 40.0], LEFT), ([100.0, 40.0], RIGHT), ([40.0, 0.0], DOWN), ([40.0, 100.0], UP)):
+    for xy, prim in (
+        ([0.0, 40.0], LEFT),
+        ([100.0, 40.0], RIGHT),
+        ([40.0, 0.0], DOWN),
+        ([40.0, 100.0], UP),
+    ):
         s1 = STEP(SCENE.state_at(xy, P), prim, P)
         np.testing.assert_array_equal(_pos(s1), xy)
     np.testing.assert_array_equal(_pos(STEP(SCENE.state_at([0.4, 40.0], P), LEFT, P)), [0.0, 40.0])
@@ -45,7 +51,7 @@ def test_walls_stop_moves_at_the_edge():
 
 def test_goal_circle_at_the_centre():
     assert int(SCENE.state_at([50.0, 50.0], P).event) == GOAL
-    assert int(SCENE.state_at([53.0, 54.0], P).event) == GOAL          # radius exactly 5
+    assert int(SCENE.state_at([53.0, 54.0], P).event) == GOAL  # radius exactly 5
     assert int(SCENE.state_at([53.0, 54.1], P).event) == RUNNING
     assert int(SCENE.state_at([45.5, 50.0], P).event) == GOAL
     # Walking right along y = 50 from x = 40 enters the circle at x = 45, after 5 ticks.
@@ -54,7 +60,7 @@ def test_goal_circle_at_the_centre():
         s = STEP(s, RIGHT, P)
         events.append(int(s.event))
     assert events[:4] == [RUNNING] * 4 and events[4] == GOAL
-    np.testing.assert_array_equal(_pos(s), [45.0, 50.0])                # then absorbing
+    np.testing.assert_array_equal(_pos(s), [45.0, 50.0])  # then absorbing
     # A smaller world moves the goal with its centre.
     p = GridParams(size=40.0)
     assert int(SCENE.state_at([20.0, 20.0], p).event) == GOAL

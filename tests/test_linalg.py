@@ -1,6 +1,7 @@
 """Small factorisations on CPU run as XLA ops, not jaxlib 0.10's LAPACK kernels, which can deadlock
 XLA's CPU thread pool (sensorseg_jax/linalg.py): method 1's ellipsoid fit (Cholesky + triangular
 solve) and method 2's local-model solve (LU) included, and they cannot hang under load."""
+
 from __future__ import annotations
 
 import os
@@ -34,9 +35,21 @@ def _jaxlib_before_0_11() -> bool:
 OLD_JAXLIB = _jaxlib_before_0_11()
 
 
-@pytest.mark.parametrize("version, can_deadlock", [
-    ("0.10.2", True), ("0.10.0", True), ("0.4.38", True), ("0.9.9", True), ("0.10.2.dev20250101", True),
-    ("0.11.0", False), ("0.11.2", False), ("0.12.1", False), ("1.0.0", False), ("1.2", False)])
+@pytest.mark.parametrize(
+    "version, can_deadlock",
+    [
+        ("0.10.2", True),
+        ("0.10.0", True),
+        ("0.4.38", True),
+        ("0.9.9", True),
+        ("0.10.2.dev20250101", True),
+        ("0.11.0", False),
+        ("0.11.2", False),
+        ("0.12.1", False),
+        ("1.0.0", False),
+        ("1.2", False),
+    ],
+)
 def test_lapack_can_deadlock_before_jaxlib_0_11_only(version, can_deadlock):
     assert linalg.lapack_can_deadlock(version) is can_deadlock
 
@@ -45,19 +58,23 @@ def test_the_package_installs_the_lowering_on_import():
     assert linalg._installed is OLD_JAXLIB
     from sensorseg_jax.scenes import cpu_linalg
 
-    assert cpu_linalg is linalg   # the old name
+    assert cpu_linalg is linalg  # the old name
 
 
 @pytest.mark.skipif(not OLD_JAXLIB, reason="jaxlib >= 0.11: LAPACK kept")
 def test_method1_fit_and_method2_solve_compile_without_lapack_and_match_numpy():
     rng = np.random.default_rng(0)
-    pts = rng.normal(size=(16, 40, 5)).astype(np.float32) * np.array([1, 10, 100, 0.1, 3], np.float32)
+    pts = rng.normal(size=(16, 40, 5)).astype(np.float32) * np.array(
+        [1, 10, 100, 0.1, 3], np.float32
+    )
     mask = rng.random((16, 40)) < 0.7
     fit = jax.jit(jax.vmap(lambda p, m: E.fit(p, m, jnp.ones(5))))
     assert not LAPACK.findall(fit.lower(pts, mask).compile().as_text())
     mean, cov, whiten, ok = (np.asarray(a) for a in fit(pts, mask))
-    for k in range(16):   # W cov W^T = I, W lower triangular
-        assert np.allclose(whiten[k] @ cov[k].astype(np.float64) @ whiten[k].T, np.eye(5), atol=2e-4)
+    for k in range(16):  # W cov W^T = I, W lower triangular
+        assert np.allclose(
+            whiten[k] @ cov[k].astype(np.float64) @ whiten[k].T, np.eye(5), atol=2e-4
+        )
         assert np.allclose(np.triu(whiten[k], 1), 0)
 
     g = rng.normal(size=(32, 6, 6)).astype(np.float32)
@@ -119,11 +136,17 @@ STRESS = textwrap.dedent("""
 @pytest.mark.slow
 def test_many_concurrent_vmapped_fits_on_two_threads_do_not_hang():
     root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "JAX_PLATFORMS": "cpu",
-           "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env = {
+        **os.environ,
+        "JAX_PLATFORMS": "cpu",
+        "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+    }
     try:
-        run = subprocess.run([sys.executable, "-c", STRESS], env=env, capture_output=True, text=True,
-                             timeout=600)
+        run = subprocess.run(
+            [sys.executable, "-c", STRESS], env=env, capture_output=True, text=True, timeout=600
+        )
     except subprocess.TimeoutExpired:
-        pytest.fail("concurrent vmapped factorisations did not finish in 600 s (LAPACK thread-pool deadlock?)")
+        pytest.fail(
+            "concurrent vmapped factorisations did not finish in 600 s (LAPACK thread-pool deadlock?)"
+        )
     assert run.returncode == 0 and run.stdout.startswith("ok"), run.stdout + run.stderr[-3000:]

@@ -1,4 +1,5 @@
 """Method 1 on the toy world (Simulation I): stage structure, determinism, policy."""
+
 import dataclasses
 
 import jax
@@ -16,8 +17,14 @@ from sensorseg_jax.sensing.obs import Obs
 SCENE = make_scene("gridworld")
 PARAMS = GridParams()
 # The toy world re-decides on every state change (its best rule: see the policy test below).
-CFG = M.Method1Config(action_ticks=100, rollouts_per_stage=8192, coverage_samples=4096, max_stages=4,
-                      lost_rollouts=16, switch_on="state_change")
+CFG = M.Method1Config(
+    action_ticks=100,
+    rollouts_per_stage=8192,
+    coverage_samples=4096,
+    max_stages=4,
+    lost_rollouts=16,
+    switch_on="state_change",
+)
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +35,10 @@ def built():
 def stage_states(result, stage):
     ells = result.policy.ells
     keep = np.asarray(ells.active) & (np.asarray(ells.rank) == stage)
-    return [(SCENE.primitive_names[int(a)], np.asarray(ells.mean[j]))
-            for j, a in zip(np.flatnonzero(keep), np.asarray(result.policy.actions)[keep])]
+    return [
+        (SCENE.primitive_names[int(a)], np.asarray(ells.mean[j]))
+        for j, a in zip(np.flatnonzero(keep), np.asarray(result.policy.actions)[keep])
+    ]
 
 
 def test_stage_one_states_lie_on_the_side_their_action_points_from(built):
@@ -37,10 +46,12 @@ def test_stage_one_states_lie_on_the_side_their_action_points_from(built):
     states = stage_states(built, 1)
     assert sorted(a for a, _ in states) == ["down", "left", "right", "up"]
     for action, (x, y) in states:
-        side = {"up": centre - y, "down": y - centre, "right": centre - x, "left": x - centre}[action]
+        side = {"up": centre - y, "down": y - centre, "right": centre - x, "left": x - centre}[
+            action
+        ]
         across = abs(x - centre) if action in ("up", "down") else abs(y - centre)
-        assert side > 2 * PARAMS.goal_radius, (action, x, y)   # moving `action` heads to the goal
-        assert across < PARAMS.goal_radius                     # in the goal's band
+        assert side > 2 * PARAMS.goal_radius, (action, x, y)  # moving `action` heads to the goal
+        assert across < PARAMS.goal_radius  # in the goal's band
 
 
 def test_later_stages_lead_to_earlier_ones(built):
@@ -55,7 +66,9 @@ def test_later_stages_lead_to_earlier_ones(built):
             assert d == slots or rank[d] < rank[j]  # the goal, or a state built earlier
     summary = M.summary(SCENE, CFG, built)
     assert summary["num_states"] == sum(summary["states_per_stage"]) == int(active.sum())
-    assert summary["search_ticks"] == int(np.asarray(built.build.stage_ticks).sum()) + int(built.lost_ticks)
+    assert summary["search_ticks"] == int(np.asarray(built.build.stage_ticks).sum()) + int(
+        built.lost_ticks
+    )
     assert np.all(np.diff(summary["coverage_per_stage"]) > 0)
 
 
@@ -64,19 +77,29 @@ def test_same_seed_gives_identical_states_and_another_seed_does_not(built):
     for a, b in zip(jax.tree.leaves(built), jax.tree.leaves(again)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     other = M.build(SCENE, PARAMS, CFG, jax.random.PRNGKey(1), progress=False)
-    assert not np.array_equal(np.asarray(other.policy.ells.mean), np.asarray(built.policy.ells.mean))
+    assert not np.array_equal(
+        np.asarray(other.policy.ells.mean), np.asarray(built.policy.ells.mean)
+    )
 
 
 def test_jitted_scan_build_vmaps_over_seeds_and_matches_the_driver(built):
     build_fn = jax.jit(jax.vmap(M.make_build(SCENE, PARAMS, CFG)))
     both = build_fn(jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)]))
     first = jax.tree.map(lambda x: x[0], both)
-    np.testing.assert_array_equal(np.asarray(first.policy.ells.active), np.asarray(built.policy.ells.active))
-    np.testing.assert_allclose(np.asarray(first.policy.ells.mean), np.asarray(built.policy.ells.mean), rtol=1e-6)
-    np.testing.assert_array_equal(np.asarray(first.build.stage_ticks), np.asarray(built.build.stage_ticks))
+    np.testing.assert_array_equal(
+        np.asarray(first.policy.ells.active), np.asarray(built.policy.ells.active)
+    )
+    np.testing.assert_allclose(
+        np.asarray(first.policy.ells.mean), np.asarray(built.policy.ells.mean), rtol=1e-6
+    )
+    np.testing.assert_array_equal(
+        np.asarray(first.build.stage_ticks), np.asarray(built.build.stage_ticks)
+    )
 
 
-@pytest.mark.parametrize("switch_on, floor", [("state_change", 0.95), ("lower_or_leave", 0.95), ("lower_stage", 0.75)])
+@pytest.mark.parametrize(
+    "switch_on, floor", [("state_change", 0.95), ("lower_or_leave", 0.95), ("lower_stage", 0.75)]
+)
 def test_the_policy_reaches_the_goal_from_almost_everywhere(built, switch_on, floor):
     """Re-deciding when x leaves its state reaches the goal from almost everywhere in the toy
     world; `lower_stage` alone (the soccer default) keeps an action past an over-covering
@@ -105,8 +128,11 @@ def test_fixed_length_actions_decide_every_tick(built):
     count restarts at 1 and the primitive is the current state's, also where no rule ends
     the action (x standing still in one state, then crossing into other states)."""
     path = [[50.0, 20.0]] * 4 + [[50.0 + 6 * k, 20.0 + 2 * k] for k in range(1, 8)]
-    own = [int(built.policy.actions[built.policy.state_of(SCENE.state_at(p, PARAMS).obs)]) for p in path]
-    assert len(set(own)) > 1                       # the path crosses states with other actions
+    own = [
+        int(built.policy.actions[built.policy.state_of(SCENE.state_at(p, PARAMS).obs)])
+        for p in path
+    ]
+    assert len(set(own)) > 1  # the path crosses states with other actions
     fixed = _walk(dataclasses.replace(built.policy, action_ticks=jnp.int32(1)), path)
     assert [t for t, _ in fixed] == [1] * len(path)
     assert [a for _, a in fixed] == own
@@ -125,8 +151,15 @@ def test_config_errors_name_the_field():
 
 
 def test_one_tick_states_from_transitions_hug_the_goal():
-    cfg = M.Method1Config(action_ticks=1, explore_envs=2048, explore_ticks=100, max_stages=3,
-                          coverage_samples=2048, lost_rollouts=16, min_points=10)
+    cfg = M.Method1Config(
+        action_ticks=1,
+        explore_envs=2048,
+        explore_ticks=100,
+        max_stages=3,
+        coverage_samples=2048,
+        lost_rollouts=16,
+        min_points=10,
+    )
     result = M.build(SCENE, PARAMS, cfg, jax.random.PRNGKey(0), progress=False)
     centre, r = PARAMS.size / 2, PARAMS.goal_radius
     stage1 = dict(stage_states(result, 1))
@@ -142,6 +175,7 @@ def test_one_tick_states_from_transitions_hug_the_goal():
 
 # ---- offline construction from a motion log (the paper's real-robot method 1) ----
 
+
 def hand_log():
     """Four runs of five ticks (see the expected arrivals in the test)."""
     T, F = True, False
@@ -149,8 +183,14 @@ def hand_log():
     observed = [[T, T, T, T, T], [T, F, T, T, T], [T, T, T, T, T], [T, T, F, T, T]]
     scored = [[F] * 5, [F, F, F, T, F], [F] * 5, [F] * 5]
     owner = [[-1, -1, 3, -1, -1], [-1] * 5, [-1, -1, -1, 5, -1], [-1, -1, 4, -1, 7]]
-    log = M.MotionLog(x=jnp.zeros((4, 5, 2)), observed=jnp.array(observed), running=jnp.array(running),
-                      scored=jnp.array(scored), code=jnp.zeros((4, 5), jnp.int32), prim=jnp.zeros(4, jnp.int32))
+    log = M.MotionLog(
+        x=jnp.zeros((4, 5, 2)),
+        observed=jnp.array(observed),
+        running=jnp.array(running),
+        scored=jnp.array(scored),
+        code=jnp.zeros((4, 5), jnp.int32),
+        prim=jnp.zeros(4, jnp.int32),
+    )
     return log, jnp.array(owner, jnp.int32)
 
 
@@ -175,7 +215,10 @@ def test_record_vectors_keeps_the_fewest_whole_runs_that_reach_the_count():
     log = M.record_vectors(SCENE, PARAMS, jax.random.PRNGKey(0), 3000, 50, chunk=16)
     per_run = np.asarray(log.running).sum(1)
     assert per_run.sum() >= 3000 > per_run[:-1].sum()
-    assert int(log.num_vectors) == per_run.sum() and int(log.ticks) == np.asarray(log.running)[:, :-1].sum()
+    assert (
+        int(log.num_vectors) == per_run.sum()
+        and int(log.ticks) == np.asarray(log.running)[:, :-1].sum()
+    )
     assert np.all(np.asarray(log.running)[:, 0])  # every run starts from a live reset
     with pytest.raises(ParamError, match="num_vectors"):
         M.record_vectors(SCENE, PARAMS, jax.random.PRNGKey(0), 0, 50)
@@ -191,8 +234,12 @@ def log_built():
 def test_states_from_a_log_of_20000_vectors_point_at_the_goal_and_chain(log_built):
     cfg, log, result = log_built
     centre = PARAMS.size / 2
-    for action, (x, y) in stage_states(result, 1):  # moving `action` from the mean heads to the goal
-        side = {"up": centre - y, "down": y - centre, "right": centre - x, "left": x - centre}[action]
+    for action, (x, y) in stage_states(
+        result, 1
+    ):  # moving `action` from the mean heads to the goal
+        side = {"up": centre - y, "down": y - centre, "right": centre - x, "left": x - centre}[
+            action
+        ]
         assert side > PARAMS.goal_radius, (action, x, y)
     trans, rank = np.asarray(result.build.transitions), np.asarray(result.policy.ells.rank)
     active = np.asarray(result.policy.ells.active)
@@ -216,10 +263,15 @@ def test_a_log_build_is_deterministic_and_its_policy_scores(log_built):
 
 # ---- the decision rules of Method1Policy.act, on hand-made ellipsoids ----
 
+
 def _disc(centre, radius):
     """A 2-D ellipsoid that is the disc of `radius` around `centre` (Delta <= m + 2 = 4)."""
-    cov = np.eye(2, dtype=np.float32) * radius ** 2 / 4.0
-    return np.asarray(centre, np.float32), cov, np.linalg.inv(np.linalg.cholesky(cov)).astype(np.float32)
+    cov = np.eye(2, dtype=np.float32) * radius**2 / 4.0
+    return (
+        np.asarray(centre, np.float32),
+        cov,
+        np.linalg.inv(np.linalg.cholesky(cov)).astype(np.float32),
+    )
 
 
 def hand_policy(switch_on, lost_switch=True, action_ticks=100):
@@ -227,24 +279,40 @@ def hand_policy(switch_on, lost_switch=True, action_ticks=100):
     around x = 4); D: stage 3 at (3, 3) r 1. Slot j takes primitive j; lost codes 0, 1, 2
     take primitives 4, 5, 6."""
     discs = [_disc((0, 0), 1.0), _disc((3, 0), 1.5), _disc((5, 0), 1.5), _disc((3, 3), 1.0)]
-    ells = E.Ellipsoids(mean=jnp.asarray(np.stack([d[0] for d in discs])),
-                        cov=jnp.asarray(np.stack([d[1] for d in discs])),
-                        whiten=jnp.asarray(np.stack([d[2] for d in discs])),
-                        active=jnp.ones(4, bool), rank=jnp.array([1, 2, 2, 3], jnp.int32))
+    ells = E.Ellipsoids(
+        mean=jnp.asarray(np.stack([d[0] for d in discs])),
+        cov=jnp.asarray(np.stack([d[1] for d in discs])),
+        whiten=jnp.asarray(np.stack([d[2] for d in discs])),
+        active=jnp.ones(4, bool),
+        rank=jnp.array([1, 2, 2, 3], jnp.int32),
+    )
     # per-slot / per-code run lengths (the `overrun` reading, off here), where the policy has them
-    runs = {name: jnp.full(n, action_ticks, jnp.int32) for name, n in (("slot_ticks", 4), ("lost_ticks", 3))
-            if name in {f.name for f in dataclasses.fields(M.Method1Policy)}}
-    return M.Method1Policy(ells=ells, actions=jnp.arange(4, dtype=jnp.int32),
-                           lost_actions=jnp.array([4, 5, 6], jnp.int32), action_ticks=jnp.int32(action_ticks),
-                           switch_on=switch_on, lost_switch=lost_switch, **runs)
+    runs = {
+        name: jnp.full(n, action_ticks, jnp.int32)
+        for name, n in (("slot_ticks", 4), ("lost_ticks", 3))
+        if name in {f.name for f in dataclasses.fields(M.Method1Policy)}
+    }
+    return M.Method1Policy(
+        ells=ells,
+        actions=jnp.arange(4, dtype=jnp.int32),
+        lost_actions=jnp.array([4, 5, 6], jnp.int32),
+        action_ticks=jnp.int32(action_ticks),
+        switch_on=switch_on,
+        lost_switch=lost_switch,
+        **runs,
+    )
 
 
 def seen(x):
-    return Obs(x=jnp.asarray(x, jnp.float32), visible=jnp.array([True]), side=jnp.array([1], jnp.int32))
+    return Obs(
+        x=jnp.asarray(x, jnp.float32), visible=jnp.array([True]), side=jnp.array([1], jnp.int32)
+    )
 
 
 def lost(side):
-    return Obs(x=jnp.zeros(2, jnp.float32), visible=jnp.array([False]), side=jnp.array([side], jnp.int32))
+    return Obs(
+        x=jnp.zeros(2, jnp.float32), visible=jnp.array([False]), side=jnp.array([side], jnp.int32)
+    )
 
 
 def _decides(policy, first, then, ticks=1):
@@ -261,33 +329,41 @@ def _decides(policy, first, then, ticks=1):
 RULES = ("lower_stage", "lower_or_leave", "stage_change", "state_change")
 
 
-@pytest.mark.parametrize("case, then, decide, new_prim", [
-    # in C only: the same stage, another state, B left       (C's primitive is 2)
-    ("same stage, B left", [4.8, 0.0], (False, True, False, True), 2),
-    # in D only: a higher stage, B left
-    ("higher stage", [3.0, 2.2], (False, True, True, True), 3),
-    # still inside B, but C is nearer: the owner changes, the stage and B's ellipsoid do not
-    ("owner changes inside B", [4.2, 0.0], (False, False, False, True), 2),
-    # in A: a lower stage ends the action under every rule
-    ("lower stage", [0.5, 0.0], (True, True, True, True), 0),
-    # outside every state, B still the nearest: only leaving B ends the action (B's own primitive)
-    ("left every state", [3.0, -2.0], (False, True, False, False), 1),
-])
+@pytest.mark.parametrize(
+    "case, then, decide, new_prim",
+    [
+        # in C only: the same stage, another state, B left       (C's primitive is 2)
+        ("same stage, B left", [4.8, 0.0], (False, True, False, True), 2),
+        # in D only: a higher stage, B left
+        ("higher stage", [3.0, 2.2], (False, True, True, True), 3),
+        # still inside B, but C is nearer: the owner changes, the stage and B's ellipsoid do not
+        ("owner changes inside B", [4.2, 0.0], (False, False, False, True), 2),
+        # in A: a lower stage ends the action under every rule
+        ("lower stage", [0.5, 0.0], (True, True, True, True), 0),
+        # outside every state, B still the nearest: only leaving B ends the action (B's own primitive)
+        ("left every state", [3.0, -2.0], (False, True, False, False), 1),
+    ],
+)
 def test_each_switch_rule_decides_as_documented(case, then, decide, new_prim):
     """Every pair of rules decides differently in at least one of these cases (held in B)."""
     for rule, want in zip(RULES, decide):
         got, prim, first = _decides(hand_policy(rule), seen([3.0, 0.0]), seen(then), ticks=3)
-        assert first == 1, (case, rule)                          # B's primitive was held
+        assert first == 1, (case, rule)  # B's primitive was held
         assert got == want, (case, rule)
         assert prim == (new_prim if want else 1), (case, rule)
 
 
 def test_a_decision_outside_every_state_ends_in_the_first_state_entered():
-    for rule in RULES:   # chosen outside every state (the nearest is B): entering B ends it
-        got, prim, first = _decides(hand_policy(rule), seen([3.0, -2.0]), seen([3.0, -1.0]), ticks=3)
+    for rule in RULES:  # chosen outside every state (the nearest is B): entering B ends it
+        got, prim, first = _decides(
+            hand_policy(rule), seen([3.0, -2.0]), seen([3.0, -1.0]), ticks=3
+        )
         assert first == 1 and got and prim == 1, rule
-    for rule in RULES[:3]:   # still outside: the action goes on (state_change re-decides there)
-        assert _decides(hand_policy(rule), seen([3.0, -2.0]), seen([3.0, -2.1]), ticks=3)[:2] == (False, 1), rule
+    for rule in RULES[:3]:  # still outside: the action goes on (state_change re-decides there)
+        assert _decides(hand_policy(rule), seen([3.0, -2.0]), seen([3.0, -2.1]), ticks=3)[:2] == (
+            False,
+            1,
+        ), rule
 
 
 def test_the_lost_switch_and_the_interval():
@@ -295,14 +371,21 @@ def test_the_lost_switch_and_the_interval():
         # the view is lost: the lost code's primitive (lost right: code 2 -> primitive 6)
         got, prim, _ = _decides(hand_policy(rule), seen([3.0, 0.0]), lost(+1), ticks=3)
         assert (got, prim) == (True, 6), rule
-        without = _decides(hand_policy(rule, lost_switch=False), seen([3.0, 0.0]), lost(+1), ticks=3)
-        assert without[:2] == (False, 1), rule      # without the switch no rule ends it out of view
+        without = _decides(
+            hand_policy(rule, lost_switch=False), seen([3.0, 0.0]), lost(+1), ticks=3
+        )
+        assert without[:2] == (False, 1), rule  # without the switch no rule ends it out of view
         # lost left, then lost right: a change of lost code ends the action only with the switch
         assert _decides(hand_policy(rule), lost(-1), lost(+1), ticks=3)[:2] == (True, 6), rule
-        assert _decides(hand_policy(rule, lost_switch=False), lost(-1), lost(+1), ticks=3)[:2] == (False, 5), rule
+        assert _decides(hand_policy(rule, lost_switch=False), lost(-1), lost(+1), ticks=3)[:2] == (
+            False,
+            5,
+        ), rule
         assert _decides(hand_policy(rule), lost(-1), lost(-1), ticks=3)[:2] == (False, 5), rule
         # the construction interval ends any action: held 3 ticks of 3, the next tick decides
-        assert _decides(hand_policy(rule, action_ticks=3), seen([3.0, 0.0]), seen([4.8, 0.0]), ticks=3)[:2] \
-            == (True, 2), rule
-        assert _decides(hand_policy(rule, action_ticks=3), seen([3.0, 0.0]), seen([4.2, 0.0]), ticks=2)[:2] \
-            == (rule == "state_change", 2 if rule == "state_change" else 1), rule
+        assert _decides(
+            hand_policy(rule, action_ticks=3), seen([3.0, 0.0]), seen([4.8, 0.0]), ticks=3
+        )[:2] == (True, 2), rule
+        assert _decides(
+            hand_policy(rule, action_ticks=3), seen([3.0, 0.0]), seen([4.2, 0.0]), ticks=2
+        )[:2] == (rule == "state_change", 2 if rule == "state_change" else 1), rule

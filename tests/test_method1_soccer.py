@@ -1,5 +1,6 @@
 """Method 1 on the soccer (paper) scene: the lost-code actions it learns from one-action runs,
 and Fig. 6a's signature (stage 1 is a single forward ellipsoid)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -42,13 +43,19 @@ def test_lost_codes_learn_to_turn_towards_the_side_they_were_lost_to():
     left is found by turning the heading left, one lost to the right by turning it right."""
     m = SCENE.obs_dim
     scale = np.asarray(SCENE.feature_scale, np.float32)
-    cov = np.diag((10.0 * scale) ** 2).astype(np.float32)   # far wider than any observed vector
-    ells = E.empty(1, m).replace(mean=jnp.zeros((1, m)), cov=jnp.asarray(cov)[None],
-                                 whiten=jnp.asarray(np.linalg.inv(np.linalg.cholesky(cov)))[None],
-                                 active=jnp.ones(1, bool), rank=jnp.ones(1, jnp.int32))
+    cov = np.diag((10.0 * scale) ** 2).astype(np.float32)  # far wider than any observed vector
+    ells = E.empty(1, m).replace(
+        mean=jnp.zeros((1, m)),
+        cov=jnp.asarray(cov)[None],
+        whiten=jnp.asarray(np.linalg.inv(np.linalg.cholesky(cov)))[None],
+        active=jnp.ones(1, bool),
+        rank=jnp.ones(1, jnp.int32),
+    )
     cfg = M.Method1Config(action_ticks=10, lost_rollouts=4096)
-    actions, wins, tries = (np.asarray(a) for a in
-                            jax.jit(M.make_lost_actions(SCENE, PARAMS, cfg))(ells, jax.random.PRNGKey(0))[:3])
+    actions, wins, tries = (
+        np.asarray(a)
+        for a in jax.jit(M.make_lost_actions(SCENE, PARAMS, cfg))(ells, jax.random.PRNGKey(0))[:3]
+    )
     # code = ball digit + 3 * goal digit; digit 1: lost to the left (u < 0), 2: to the right.
     # A primitive turns the heading to the left (counterclockwise) when its right wheel is faster.
     assert PARAMS.primitive_set == "pws8"
@@ -56,18 +63,25 @@ def test_lost_codes_learn_to_turn_towards_the_side_they_were_lost_to():
     left, right = [1, 3, 4], [2, 6, 8]
     for c in left + right:
         assert tries[c].sum() > 50 and wins[c].sum() > 0, (c, tries[c], wins[c])
-        assert turn[int(actions[c])] == (1 if c in left else -1), (c, NAMES[int(actions[c])],
-                                                                    wins[c] / np.maximum(tries[c], 1))
+        assert turn[int(actions[c])] == (1 if c in left else -1), (
+            c,
+            NAMES[int(actions[c])],
+            wins[c] / np.maximum(tries[c], 1),
+        )
 
 
 @pytest.mark.slow
 def test_fig6a_stage_one_is_a_single_forward_ellipsoid():
     """Under the default readings (x0.8 per tick) only driving forward scores often enough in one
     100-tick action to make a stage-1 state (docs/readings.md: Fig. 6a's signature)."""
-    cfg = M.Method1Config(rollouts_per_stage=8192, max_stages=1, coverage_samples=1024, lost_rollouts=256)
+    cfg = M.Method1Config(
+        rollouts_per_stage=8192, max_stages=1, coverage_samples=1024, lost_rollouts=256
+    )
     built = M.build(SCENE, PARAMS, cfg, jax.random.PRNGKey(0), progress=False)
     active = np.asarray(built.policy.ells.active)
     assert [NAMES[int(a)] for a in np.asarray(built.policy.actions)[active]] == ["forward"]
     points = np.asarray(built.build.stage_points)[0]
-    assert points[NAMES.index("forward")] >= 5 * max(np.delete(points, NAMES.index("forward")).max(), 1)
+    assert points[NAMES.index("forward")] >= 5 * max(
+        np.delete(points, NAMES.index("forward")).max(), 1
+    )
     assert dataclasses.asdict(cfg)["action_ticks"] == 100

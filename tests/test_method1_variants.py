@@ -10,6 +10,7 @@
   that scores (mutation: keeping the worse primitive on a strict gain);
 - `Method1QPolicy`: greedy on Q over `state_of`, held until the state changes.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,23 +28,34 @@ from sensorseg_jax.sensing.obs import Obs
 def _discs(centres, radius):
     """Circles of `radius` as concentration ellipsoids in 2-D: Delta <= 4 at |x - c| <= radius."""
     m = 2
-    cov = np.eye(m) * radius ** 2 / (m + 2)
+    cov = np.eye(m) * radius**2 / (m + 2)
     whiten = np.linalg.inv(np.linalg.cholesky(cov))
     k = len(centres)
-    return E.Ellipsoids(mean=jnp.asarray(centres, jnp.float32), cov=jnp.asarray(np.stack([cov] * k), jnp.float32),
-                        whiten=jnp.asarray(np.stack([whiten] * k), jnp.float32), active=jnp.ones(k, bool),
-                        rank=jnp.arange(1, k + 1, dtype=jnp.int32))
+    return E.Ellipsoids(
+        mean=jnp.asarray(centres, jnp.float32),
+        cov=jnp.asarray(np.stack([cov] * k), jnp.float32),
+        whiten=jnp.asarray(np.stack([whiten] * k), jnp.float32),
+        active=jnp.ones(k, bool),
+        rank=jnp.arange(1, k + 1, dtype=jnp.int32),
+    )
 
 
 def _policy(slot_ticks=(3, 50), overrun=True):
-    return M.Method1Policy(ells=_discs([[0.0, 0.0], [5.0, 0.0]], 1.0), actions=jnp.array([0, 1], jnp.int32),
-                           lost_actions=jnp.array([2, 3, 1], jnp.int32), action_ticks=jnp.int32(100),
-                           slot_ticks=jnp.asarray(slot_ticks, jnp.int32), lost_ticks=jnp.array([0, 2, 2], jnp.int32),
-                           overrun=overrun)
+    return M.Method1Policy(
+        ells=_discs([[0.0, 0.0], [5.0, 0.0]], 1.0),
+        actions=jnp.array([0, 1], jnp.int32),
+        lost_actions=jnp.array([2, 3, 1], jnp.int32),
+        action_ticks=jnp.int32(100),
+        slot_ticks=jnp.asarray(slot_ticks, jnp.int32),
+        lost_ticks=jnp.array([0, 2, 2], jnp.int32),
+        overrun=overrun,
+    )
 
 
 def _seen(x):
-    return Obs(x=jnp.asarray(x, jnp.float32), visible=jnp.array([True]), side=jnp.array([1], jnp.int32))
+    return Obs(
+        x=jnp.asarray(x, jnp.float32), visible=jnp.array([True]), side=jnp.array([1], jnp.int32)
+    )
 
 
 def test_precision_radius_is_the_largest_radius_that_keeps_the_promise():
@@ -68,19 +80,35 @@ def test_precision_boundary_shrinks_the_ellipsoid_about_its_centre():
     x = rng.uniform(-2, 2, size=(20000, 2))
     x = x[np.linalg.norm(x, axis=1) <= 2].astype(np.float32)
     inner = np.linalg.norm(x, axis=1) <= 1
-    success = inner | (rng.uniform(size=len(x)) < 0.2)      # 100 % inside r = 1, 20 % outside
+    success = inner | (rng.uniform(size=len(x)) < 0.2)  # 100 % inside r = 1, 20 % outside
     cfg = M.Method1Config(boundary="precision", min_precision=0.8, min_points=20)
     prims = np.zeros(len(x), np.int32)
-    mean, cov, whiten, ok = jax.vmap(lambda a: E.fit(jnp.asarray(x), jnp.asarray(success), jnp.ones(2), 0.0, 20))(
-        jnp.arange(1))
-    mean2, cov2, whiten2, ok2 = M._shrink(mean, cov, whiten, ok, jnp.asarray(x), jnp.asarray(prims),
-                                         jnp.ones(len(x), bool), jnp.asarray(success), cfg)
+    mean, cov, whiten, ok = jax.vmap(
+        lambda a: E.fit(jnp.asarray(x), jnp.asarray(success), jnp.ones(2), 0.0, 20)
+    )(jnp.arange(1))
+    mean2, cov2, whiten2, ok2 = M._shrink(
+        mean,
+        cov,
+        whiten,
+        ok,
+        jnp.asarray(x),
+        jnp.asarray(prims),
+        jnp.ones(len(x), bool),
+        jnp.asarray(success),
+        cfg,
+    )
     assert bool(ok2[0]) and np.allclose(mean2, mean)
-    ell = E.Ellipsoids(mean=mean2, cov=cov2, whiten=whiten2, active=ok2, rank=jnp.ones(1, jnp.int32))
+    ell = E.Ellipsoids(
+        mean=mean2, cov=cov2, whiten=whiten2, active=ok2, rank=jnp.ones(1, jnp.int32)
+    )
     inside = np.asarray(E.inside_any_batch(ell, jnp.asarray(x)))
-    assert np.mean(np.asarray(success)[inside]) >= 0.8                 # what the rule promises
-    assert 0.8 < inside.sum() / inner.sum() < 1.45                     # about the inner disc
-    assert np.allclose(np.asarray(cov2[0]) @ np.asarray(whiten2[0]).T @ np.asarray(whiten2[0]), np.eye(2), atol=1e-4)
+    assert np.mean(np.asarray(success)[inside]) >= 0.8  # what the rule promises
+    assert 0.8 < inside.sum() / inner.sum() < 1.45  # about the inner disc
+    assert np.allclose(
+        np.asarray(cov2[0]) @ np.asarray(whiten2[0]).T @ np.asarray(whiten2[0]),
+        np.eye(2),
+        atol=1e-4,
+    )
     with pytest.raises(ParamError, match="boundary='tight'"):
         M.Method1Config(boundary="tight").validate()
     with pytest.raises(ParamError, match="min_precision=1.5"):
@@ -114,7 +142,9 @@ def test_the_map_a_search_edits():
     assert pol.decision_states() == [0, 1, K + 1, K + 2]
     assert [pol.action_of(s) for s in pol.decision_states()] == [0, 1, 3, 1]
     edited = jax.jit(lambda p, s, a: p.with_action(s, a))(pol, jnp.int32(K + 1), jnp.int32(7))
-    assert np.asarray(edited.lost_actions).tolist() == [2, 7, 1] and np.asarray(edited.actions).tolist() == [0, 1]
+    assert np.asarray(edited.lost_actions).tolist() == [2, 7, 1] and np.asarray(
+        edited.actions
+    ).tolist() == [0, 1]
     edited = edited.with_action(1, 5)
     assert np.asarray(edited.actions).tolist() == [0, 5] and edited.action_of(K + 1) == 7
 
@@ -126,16 +156,36 @@ GRID_PARAMS = GridParams()
 def test_search_finds_the_primitive_that_scores_and_never_loses_goals():
     """The toy world with one state covering everything: of the 4 primitives, the search must pick
     the one whose repetition reaches the goal from most starts, and its goals never fall."""
-    ells = E.Ellipsoids(mean=jnp.zeros((1, 2)) + GRID_PARAMS.size / 2, cov=jnp.eye(2)[None] * 1e4,
-                        whiten=jnp.eye(2)[None] * 1e-2, active=jnp.ones(1, bool), rank=jnp.ones(1, jnp.int32))
-    pol = M.Method1Policy(ells=ells, actions=jnp.array([0], jnp.int32),
-                          lost_actions=jnp.zeros(3, jnp.int32), action_ticks=jnp.int32(1), switch_on="state_change")
+    ells = E.Ellipsoids(
+        mean=jnp.zeros((1, 2)) + GRID_PARAMS.size / 2,
+        cov=jnp.eye(2)[None] * 1e4,
+        whiten=jnp.eye(2)[None] * 1e-2,
+        active=jnp.ones(1, bool),
+        rank=jnp.ones(1, jnp.int32),
+    )
+    pol = M.Method1Policy(
+        ells=ells,
+        actions=jnp.array([0], jnp.int32),
+        lost_actions=jnp.zeros(3, jnp.int32),
+        action_ticks=jnp.int32(1),
+        switch_on="state_change",
+    )
     starts = GRID.reset_batch(jax.random.PRNGKey(3), GRID_PARAMS, 256)
-    found, log = AS.search_actions(GRID, GRID_PARAMS, pol, lambda p, s, a: p.with_action(s, a),
-                                   lambda p, s: p.action_of(s), [0], starts, AS.SearchConfig(sweeps=2),
-                                   progress=False)
-    goals = [ev.summarize(ev.run_trials(GRID, GRID_PARAMS, starts, pol.with_action(0, a)))["successes"]
-             for a in range(GRID.num_primitives)]
+    found, log = AS.search_actions(
+        GRID,
+        GRID_PARAMS,
+        pol,
+        lambda p, s, a: p.with_action(s, a),
+        lambda p, s: p.action_of(s),
+        [0],
+        starts,
+        AS.SearchConfig(sweeps=2),
+        progress=False,
+    )
+    goals = [
+        ev.summarize(ev.run_trials(GRID, GRID_PARAMS, starts, pol.with_action(0, a)))["successes"]
+        for a in range(GRID.num_primitives)
+    ]
     assert found.action_of(0) == int(np.argmax(goals))
     assert log["goals_before_each_state"] == sorted(log["goals_before_each_state"])
     assert log["goals_before_each_state"][-1] == max(goals)
@@ -160,12 +210,20 @@ def test_method1_search_tries_the_most_visited_states_first():
     """Two states splitting the toy world at x = 30: most starts lie in the right one, so it goes
     first (mutation caught: the states taken in slot order)."""
     ells = _discs([[15.0, 50.0], [65.0, 50.0]], 1.0)
-    ells = ells.replace(cov=ells.cov * jnp.array([225.0, 1225.0])[:, None, None],
-                        whiten=ells.whiten / jnp.array([15.0, 35.0])[:, None, None])
-    pol = M.Method1Policy(ells=ells, actions=jnp.array([0, 0], jnp.int32), lost_actions=jnp.zeros(3, jnp.int32),
-                          action_ticks=jnp.int32(1), switch_on="state_change")
-    found, log = AS.search_method1_actions(GRID, GRID_PARAMS, pol, jax.random.PRNGKey(1),
-                                           AS.SearchConfig(trials=128), progress=False)
+    ells = ells.replace(
+        cov=ells.cov * jnp.array([225.0, 1225.0])[:, None, None],
+        whiten=ells.whiten / jnp.array([15.0, 35.0])[:, None, None],
+    )
+    pol = M.Method1Policy(
+        ells=ells,
+        actions=jnp.array([0, 0], jnp.int32),
+        lost_actions=jnp.zeros(3, jnp.int32),
+        action_ticks=jnp.int32(1),
+        switch_on="state_change",
+    )
+    found, log = AS.search_method1_actions(
+        GRID, GRID_PARAMS, pol, jax.random.PRNGKey(1), AS.SearchConfig(trials=128), progress=False
+    )
     assert sorted(log["order"]) == pol.decision_states()
     assert log["visits"] == sorted(log["visits"], reverse=True) and log["visits"][0] > 0
     assert log["order"][0] == 1
@@ -178,15 +236,26 @@ def test_diagnosis_counts_every_trial_end_and_measures_over_coverage():
     (mutation caught: success counted from the first tick, or ends not attributed)."""
     from sensorseg_jax.methods import method1_diagnosis as D
 
-    ells = E.Ellipsoids(mean=jnp.zeros((1, 2)) + GRID_PARAMS.size / 2, cov=jnp.eye(2)[None] * 1e4,
-                        whiten=jnp.eye(2)[None] * 1e-2, active=jnp.ones(1, bool), rank=jnp.ones(1, jnp.int32))
-    pol = M.Method1Policy(ells=ells, actions=jnp.array([0], jnp.int32), lost_actions=jnp.zeros(3, jnp.int32),
-                          action_ticks=jnp.int32(GRID_PARAMS.trial_ticks))
+    ells = E.Ellipsoids(
+        mean=jnp.zeros((1, 2)) + GRID_PARAMS.size / 2,
+        cov=jnp.eye(2)[None] * 1e4,
+        whiten=jnp.eye(2)[None] * 1e-2,
+        active=jnp.ones(1, bool),
+        rank=jnp.ones(1, jnp.int32),
+    )
+    pol = M.Method1Policy(
+        ells=ells,
+        actions=jnp.array([0], jnp.int32),
+        lost_actions=jnp.zeros(3, jnp.int32),
+        action_ticks=jnp.int32(GRID_PARAMS.trial_ticks),
+    )
     starts = GRID.reset_batch(jax.random.PRNGKey(2), GRID_PARAMS, 200)
     stats = D.execution_stats(GRID, GRID_PARAMS, starts, pol)
     assert sum(int(v.sum()) for v in stats["ended"].values()) == 200
     goals = ev.summarize(ev.run_trials(GRID, GRID_PARAMS, starts, pol))["successes"]
     assert int(stats["ended"]["goal"].sum()) == goals and stats["decisions"][0] >= 200
-    cover = D.over_coverage(GRID, GRID_PARAMS, pol, jax.random.PRNGKey(2), 200, GRID_PARAMS.trial_ticks)
+    cover = D.over_coverage(
+        GRID, GRID_PARAMS, pol, jax.random.PRNGKey(2), 200, GRID_PARAMS.trial_ticks
+    )
     assert cover["owned"][0] == 200 and cover["inside_share"] == 1.0
     assert cover["broken_share"][0] == pytest.approx(1 - goals / 200)

@@ -1,4 +1,5 @@
 """Method 2: merge rule, local regression, splitting, Q reuse (Eqs. 4/5), determinism, experiments."""
+
 from __future__ import annotations
 
 import json
@@ -21,11 +22,21 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _add(data, s, sdot, m, eps=0.1, beta=0.25, region=0):
-    return lm.add_datum(data, jnp.asarray(s, jnp.float32), jnp.asarray(sdot, jnp.float32), m, region,
-                        True, 0, eps, beta)
+    return lm.add_datum(
+        data,
+        jnp.asarray(s, jnp.float32),
+        jnp.asarray(sdot, jnp.float32),
+        m,
+        region,
+        True,
+        0,
+        eps,
+        beta,
+    )
 
 
 # --- the merge rule ----------------------------------------------------------------------
+
 
 def test_merge_rule_merges_close_same_primitive_and_registers_otherwise():
     data = lm.empty_data(8, 2)
@@ -67,6 +78,7 @@ def test_eviction_rule_when_full():
 
 # --- local linear models -------------------------------------------------------------------
 
+
 def _linear_data(key, n, A, b, m=0, region=0, noise=0.0, centre=0.0, spread=0.3, capacity=None):
     d = A.shape[0]
     k1, k2 = jax.random.split(key)
@@ -74,10 +86,15 @@ def _linear_data(key, n, A, b, m=0, region=0, noise=0.0, centre=0.0, spread=0.3,
     sdot = s @ A.T + b + noise * jax.random.normal(k2, (n, d))
     data = lm.empty_data(capacity or n, d)
     sl = slice(0, n)
-    return data.replace(s=data.s.at[sl].set(s), sdot=data.sdot.at[sl].set(sdot),
-                        m=data.m.at[sl].set(m), region=data.region.at[sl].set(region),
-                        valid=data.valid.at[sl].set(True), count=data.count.at[sl].set(1.0),
-                        observed=data.observed.at[sl].set(True))
+    return data.replace(
+        s=data.s.at[sl].set(s),
+        sdot=data.sdot.at[sl].set(sdot),
+        m=data.m.at[sl].set(m),
+        region=data.region.at[sl].set(region),
+        valid=data.valid.at[sl].set(True),
+        count=data.count.at[sl].set(1.0),
+        observed=data.observed.at[sl].set(True),
+    )
 
 
 def test_regression_recovers_known_A_and_b_and_the_noise_variance():
@@ -94,7 +111,7 @@ def test_regression_recovers_known_A_and_b_and_the_noise_variance():
     sigma = 0.02
     noisy = _linear_data(jax.random.PRNGKey(1), 4000, A, b, m=1, noise=sigma)
     v = float(fit(noisy, 2, 3, 1e-9).var[0, 1])
-    assert abs(v / (3 * sigma ** 2) - 1) < 0.06
+    assert abs(v / (3 * sigma**2) - 1) < 0.06
 
 
 def _two_piece_region(noise=0.0):
@@ -126,8 +143,9 @@ def test_split_happens_exactly_when_the_residual_variance_crosses_the_threshold(
 
 def test_split_refused_when_a_half_would_be_too_small():
     data, _ = _two_piece_region()
-    rule = lm.SplitRule(var_threshold=1e-6, min_split_data=10, min_child_data=41, ridge=1e-9,
-                        policy_b=False)
+    rule = lm.SplitRule(
+        var_threshold=1e-6, min_split_data=10, min_child_data=41, ridge=1e-9, policy_b=False
+    )
     _, nr, _, refused, stats = lm.segment(data, 1, rule, region_capacity=4, num_primitives=2)
     assert int(nr) == 1 and int(stats.refused) == 1 and float(refused[0, 0]) == 80
     # Retried only after min_child_data more data: a second call does nothing.
@@ -155,6 +173,7 @@ def test_policy_b_splits_goal_from_elsewhere_with_a_correct_model():
 
 # --- Q reuse, Eqs. (4) and (5) ------------------------------------------------------------
 
+
 def test_q_reuse_on_a_hand_computed_example():
     # Old states 0, 1 -> new states 0, 1, 2 (capacity 3). Representatives: old 0 -> new 0 (x2),
     # old 0 -> new 2 (x1), old 1 -> new 1 (x3), old 1 -> new 2 (x3).
@@ -166,9 +185,9 @@ def test_q_reuse_on_a_hand_computed_example():
     W = m2.reuse_weights(T)
     np.testing.assert_allclose(W, [[1, 0, 0.25], [0, 1, 0.75], [0, 0, 0]])
     # Q columns: 3 "go to state k" actions, then 2 state-free actions.
-    Q = jnp.array([[0.0, 0.4, 0.8, 1.0, -1.0],
-                   [0.2, 0.0, 0.6, 3.0, 2.0],
-                   [9.0, 9.0, 9.0, 9.0, 9.0]])  # old state 2 does not exist: must not leak
+    Q = jnp.array(
+        [[0.0, 0.4, 0.8, 1.0, -1.0], [0.2, 0.0, 0.6, 3.0, 2.0], [9.0, 9.0, 9.0, 9.0, 9.0]]
+    )  # old state 2 does not exist: must not leak
     Qn = np.asarray(m2.reuse_q(Q, T))
     # Eq. (4) on the state-free actions: new 2 = 0.25 * old 0 + 0.75 * old 1.
     np.testing.assert_allclose(Qn[:, 3:], [[1.0, -1.0], [3.0, 2.0], [2.5, 1.25]])
@@ -179,6 +198,7 @@ def test_q_reuse_on_a_hand_computed_example():
 
 
 # --- actions and sensing --------------------------------------------------------------------
+
 
 def test_encode_gives_lost_objects_constants_of_opposite_sign():
     scene = make_scene("paper")
@@ -207,22 +227,27 @@ def test_eq3_picks_the_primitive_closest_to_the_desired_gradient():
     assert int(m2.primitive_for(0, 1, z, models, targets, gv)) == 0
     assert int(m2.primitive_for(R + 2, 1, z, models, targets, gv)) == 2
     assert int(m2.primitive_for(R + M, 1, z, models, targets, gv)) == 1
-    mask = m2.action_mask("goal", targets, jnp.array([True, True]), 1, z, jnp.bool_(True),
-                          jnp.bool_(True), M)
+    mask = m2.action_mask(
+        "goal", targets, jnp.array([True, True]), 1, z, jnp.bool_(True), jnp.bool_(True), M
+    )
     np.testing.assert_array_equal(mask, [False, False, True, True, True, True])
-    mask = m2.action_mask("targets", targets, jnp.array([True, True]), 1, z, jnp.bool_(True),
-                          jnp.bool_(True), M)
+    mask = m2.action_mask(
+        "targets", targets, jnp.array([True, True]), 1, z, jnp.bool_(True), jnp.bool_(True), M
+    )
     np.testing.assert_array_equal(mask, [True, False, False, False, False, False])
-    lost = m2.action_mask("goal", targets, jnp.array([True, True]), 1, z, jnp.bool_(False),
-                          jnp.bool_(True), M)
+    lost = m2.action_mask(
+        "goal", targets, jnp.array([True, True]), 1, z, jnp.bool_(False), jnp.bool_(True), M
+    )
     np.testing.assert_array_equal(lost, [False, False, True, True, True, False])
 
 
 # --- the whole learner -----------------------------------------------------------------------
 
+
 def _tiny():
-    cfg = m2.Method2Config(num_trials=3, data_capacity=128, region_capacity=6, max_splits=2,
-                           max_action_ticks=20)
+    cfg = m2.Method2Config(
+        num_trials=3, data_capacity=128, region_capacity=6, max_splits=2, max_action_ticks=20
+    )
     scene = make_scene("paper")
     params = scene.default_params().replace(trial_ticks=60)
     return cfg, scene, params
@@ -233,14 +258,15 @@ def test_same_seed_same_run():
     trainer = m2.make_trainer(cfg, scene, params)
     run = jax.jit(trainer.run)
     trials = jnp.arange(cfg.num_trials)
-    (L1, m1), (L2, m2_), (L3, _) = (run(trainer.init(), jax.random.PRNGKey(7), trials),
-                                    run(trainer.init(), jax.random.PRNGKey(7), trials),
-                                    run(trainer.init(), jax.random.PRNGKey(8), trials))
+    (L1, m1), (L2, m2_), (L3, _) = (
+        run(trainer.init(), jax.random.PRNGKey(7), trials),
+        run(trainer.init(), jax.random.PRNGKey(7), trials),
+        run(trainer.init(), jax.random.PRNGKey(8), trials),
+    )
     for a, b in zip(jax.tree.leaves((L1, m1)), jax.tree.leaves((L2, m2_))):
         np.testing.assert_array_equal(a, b)
     assert int(m1.num_data[-1]) > 0
     assert not np.array_equal(L1.data.s, L3.data.s)
-
 
 
 def test_settle_ticks_keeps_only_data_whose_primitive_also_made_the_motion():
@@ -251,11 +277,14 @@ def test_settle_ticks_keeps_only_data_whose_primitive_also_made_the_motion():
     run = jax.jit(trainer.run)  # settle_ticks is an array field: one compilation serves all three
     sizes = []
     for s in (0, 2, 1000):
-        L, _ = run(trainer.init(), jax.random.PRNGKey(7), jnp.arange(1), cfg.replace(settle_ticks=s))
+        L, _ = run(
+            trainer.init(), jax.random.PRNGKey(7), jnp.arange(1), cfg.replace(settle_ticks=s)
+        )
         sizes.append(float(jnp.sum(jnp.where(L.data.valid, L.data.count, 0.0))))
     assert sizes[0] > sizes[1] > 0 and sizes[2] == 0
     with pytest.raises(ParamError, match="settle_ticks=-1"):
         cfg.replace(settle_ticks=-1).validate()
+
 
 @pytest.mark.slow
 def test_chunks_match_one_scan_and_the_greedy_policy_runs_in_the_harness():
@@ -270,6 +299,7 @@ def test_chunks_match_one_scan_and_the_greedy_policy_runs_in_the_harness():
     np.testing.assert_array_equal(L.data.sdot, L1.data.sdot)
     np.testing.assert_array_equal(L.Q, L1.Q)
     from sensorseg_jax.learning.evaluation import evaluate, make_starts
+
     pol = m2.Method2Policy.from_learner(L1, scene, cfg)
     out = evaluate(scene, params, make_starts(scene, params, 8, 0), pol)
     assert out["trials"] == 8 and out["successes"] + sum(out["failures"].values()) == 8
@@ -281,7 +311,9 @@ def test_vmapped_learners_match_single_runs():
     cfg = cfg.replace(num_trials=2)
     train = m2.make_train(cfg, scene, params)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
-    cfgs = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), cfg, cfg.replace(explore=0.5))
+    cfgs = jax.tree.map(
+        lambda *x: jnp.stack([jnp.asarray(v) for v in x]), cfg, cfg.replace(explore=0.5)
+    )
     _, mb = jax.jit(jax.vmap(train))(keys, cfgs)
     _, m0 = jax.jit(train)(keys[0], cfg)
     _, m1 = jax.jit(train)(keys[1], cfg.replace(explore=0.5))
@@ -292,13 +324,24 @@ def test_vmapped_learners_match_single_runs():
 
 # --- the experiments, end to end ---------------------------------------------------------------
 
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name,extra", [("fig13_incremental", ["final_num_states", "num_data", "search_ticks"]),
-                                        ("fig15_env_change", ["recovery", "change_trial"])])
+@pytest.mark.parametrize(
+    "name,extra",
+    [
+        ("fig13_incremental", ["final_num_states", "num_data", "search_ticks"]),
+        ("fig15_env_change", ["recovery", "change_trial"]),
+    ],
+)
 def test_experiment_smoke(tmp_path, name, extra):
     out = tmp_path / name
-    subprocess.run([sys.executable, "-m", f"experiments.{name}", "--smoke", "--out", str(out)],
-                   cwd=ROOT, check=True, timeout=240, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", f"experiments.{name}", "--smoke", "--out", str(out)],
+        cwd=ROOT,
+        check=True,
+        timeout=240,
+        capture_output=True,
+    )
     res = json.loads((out / "results.json").read_text())
     for key in ["success_last20", "num_states", "success_rate", "config", "seed", *extra]:
         assert key in res, key
@@ -310,18 +353,24 @@ def test_experiment_smoke(tmp_path, name, extra):
     k = min(n, 20)
     assert res["success_last20"][-1] == pytest.approx(wins[-k:].sum() / k, abs=1e-4)
     assert res["success_last20_count"][-1] == wins[-20:].sum()
-    assert res["headline"]["success_last20_mean"] == pytest.approx(np.mean(res["success_last20"][-n:]), abs=1e-3)
+    assert res["headline"]["success_last20_mean"] == pytest.approx(
+        np.mean(res["success_last20"][-n:]), abs=1e-3
+    )
     assert 0.0 <= res["success_rate"] <= 1.0
     assert res["fov_deg"] == 65.0 and res["params"]["camera"]["fov_deg"] == 65.0
     assert res["total_wall_seconds"] > 0
     for png in res["figures"]:
         assert (out / png).stat().st_size > 1000
-    if name == "fig13_incremental":   # the final Q-table, per state: what it can tell apart
+    if name == "fig13_incremental":  # the final Q-table, per state: what it can tell apart
         qt = res["q_table"]
         assert len(qt["states"]) == res["final_num_states"]
         for st in qt["states"]:
-            choosable = st["q"] if st["observed_data"] else st["q"][:-1]   # approach: ball and goal in view
-            assert len(st["q"]) == len(qt["actions"]) and st["best_q"] == pytest.approx(max(choosable), abs=1e-4)
+            choosable = (
+                st["q"] if st["observed_data"] else st["q"][:-1]
+            )  # approach: ball and goal in view
+            assert len(st["q"]) == len(qt["actions"]) and st["best_q"] == pytest.approx(
+                max(choosable), abs=1e-4
+            )
             assert st["spread"] == pytest.approx(max(choosable) - min(choosable), abs=1e-3)
             assert 0 <= st["observed_data"] <= st["data"]
         assert sum(st["data"] for st in qt["states"]) == res["num_data"]
@@ -329,24 +378,37 @@ def test_experiment_smoke(tmp_path, name, extra):
 
 # --- the readings: reward and camera -------------------------------------------------------------
 
+
 def test_reward_readings_switch_as_documented():
     from sensorseg_jax.scenes.base import BALL_OUT, GOAL, ROBOT_OUT, TIMEOUT
+
     v = -0.5  # max Q of the state a time-out leaves the robot in
+
     def target(event, **kw):
         cfg = m2.Method2Config(gamma=0.9, **kw).validate()
-        return float(m2.terminal_target(cfg, jnp.int32(event), jnp.float32(v))), float(m2.step_reward(cfg))
+        return float(m2.terminal_target(cfg, jnp.int32(event), jnp.float32(v))), float(
+            m2.step_reward(cfg)
+        )
 
     # "action" (-0.1 per action) with a failure worth -0.1 for ever, -0.1 / (1 - gamma) = -1.
     assert target(GOAL) == (1.0, pytest.approx(-0.1))
-    assert target(BALL_OUT)[0] == pytest.approx(-1.0) and target(ROBOT_OUT)[0] == pytest.approx(-1.0)
-    assert target(TIMEOUT)[0] == pytest.approx(-0.1 + 0.9 * v)     # a time-out only truncates
+    assert target(BALL_OUT)[0] == pytest.approx(-1.0) and target(ROBOT_OUT)[0] == pytest.approx(
+        -1.0
+    )
+    assert target(TIMEOUT)[0] == pytest.approx(-0.1 + 0.9 * v)  # a time-out only truncates
     assert target(BALL_OUT, failure_value="once")[0] == pytest.approx(-0.1)
     # "failure": no reward per action, -0.1 once at a ball or robot out; a time-out bootstraps on 0.
-    assert target(TIMEOUT, reward_on="failure", failure_value="once") == (pytest.approx(0.9 * v), 0.0)
+    assert target(TIMEOUT, reward_on="failure", failure_value="once") == (
+        pytest.approx(0.9 * v),
+        0.0,
+    )
     assert target(ROBOT_OUT, reward_on="failure", failure_value="once")[0] == pytest.approx(-0.1)
     assert target(GOAL, reward_on="failure")[0] == 1.0
     # "failure_timeout": a time-out is a failure too.
-    assert target(TIMEOUT, reward_on="failure_timeout", failure_value="once") == (pytest.approx(-0.1), 0.0)
+    assert target(TIMEOUT, reward_on="failure_timeout", failure_value="once") == (
+        pytest.approx(-0.1),
+        0.0,
+    )
     with pytest.raises(ParamError, match=r"reward_on='sometimes' must be one of"):
         m2.Method2Config(reward_on="sometimes").validate()
     with pytest.raises(ParamError, match=r"failure_value='twice' must be one of"):
@@ -356,6 +418,7 @@ def test_reward_readings_switch_as_documented():
 def test_the_experiments_camera_is_the_method2_sections_65_degrees_with_36_as_ablation():
     from experiments import fig13_incremental as f13
     from experiments.common import base_parser
+
     parser = f13.add_common_args(base_parser("fig13_incremental", ""), trials=10)
     assert parser.parse_args([]).fov == 65.0 and parser.parse_args(["--fov", "36"]).fov == 36.0
     wide, narrow = (f13.scene_with_fov("paper", f)[1] for f in (65.0, 36.0))
@@ -367,11 +430,18 @@ def test_the_experiments_camera_is_the_method2_sections_65_degrees_with_36_as_ab
     seen = []
     for params in (wide, narrow):
         st = scene.reset(key, params)
-        a = np.pi / 2 + np.deg2rad(25.0)   # robot at the centre facing the goal, ball 25 deg to its left
-        w = st.world.replace(robot_xy=jnp.zeros(2), theta=jnp.float32(np.pi / 2), wheels=jnp.zeros(2),
-                             ball_xy=jnp.array([np.cos(a), np.sin(a)], jnp.float32), ball_vel=jnp.zeros(2))
+        a = np.pi / 2 + np.deg2rad(
+            25.0
+        )  # robot at the centre facing the goal, ball 25 deg to its left
+        w = st.world.replace(
+            robot_xy=jnp.zeros(2),
+            theta=jnp.float32(np.pi / 2),
+            wheels=jnp.zeros(2),
+            ball_xy=jnp.array([np.cos(a), np.sin(a)], jnp.float32),
+            ball_vel=jnp.zeros(2),
+        )
         st = scene.step(st.replace(world=w), 0, params)
-        st = scene.step(st, 0, params)   # one tick of image delay
+        st = scene.step(st, 0, params)  # one tick of image delay
         seen.append(bool(st.obs.visible[0]))
     assert seen == [True, False]
 
@@ -382,15 +452,15 @@ def test_tie_break_reading_random_or_first():
     keys = jax.random.split(jax.random.PRNGKey(0), 64)
     first = {int(m2.epsilon_greedy(q, mask, k, 0.0, "first")) for k in keys}
     rand = {int(m2.epsilon_greedy(q, mask, k, 0.0, "random")) for k in keys}
-    assert first == {1}            # the lowest index among the equal best
-    assert rand == {1, 2}          # either of the equal best, never a worse or masked one
+    assert first == {1}  # the lowest index among the equal best
+    assert rand == {1, 2}  # either of the equal best, never a worse or masked one
     with pytest.raises(ParamError, match=r"tie_break='last' must be one of"):
         m2.Method2Config(tie_break="last").validate()
 
 
 def test_q_init_reading_and_eq4_for_a_state_without_representatives():
     cfg = m2.Method2Config(gamma=0.9, q_init="otherwise").validate()
-    assert float(m2.initial_q(cfg)) == pytest.approx(-1.0)          # -0.1 / (1 - 0.9)
+    assert float(m2.initial_q(cfg)) == pytest.approx(-1.0)  # -0.1 / (1 - 0.9)
     assert float(m2.initial_q(cfg.replace(q_init="zero"))) == 0.0
     L = m2.init_learner(cfg.replace(region_capacity=4, data_capacity=16), 5, 8)
     np.testing.assert_allclose(np.asarray(L.Q), -1.0)
@@ -412,11 +482,18 @@ def test_q_init_reading_and_eq4_for_a_state_without_representatives():
 @pytest.mark.slow
 def test_reference_smoke_scores_the_frozen_partition_and_the_grid_with_method2s_budget(tmp_path):
     out = tmp_path / "ref"
-    subprocess.run([sys.executable, "-m", "experiments.method2_reference", "--smoke", "--out", str(out)],
-                   cwd=ROOT, check=True, timeout=300, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "experiments.method2_reference", "--smoke", "--out", str(out)],
+        cwd=ROOT,
+        check=True,
+        timeout=300,
+        capture_output=True,
+    )
     res = json.loads((out / "results.json").read_text())
     (row,) = res["rows"]
-    chunk = 16 * 250   # the tabular learners' ticks per chunk: the budget is method 2's, in whole chunks
+    chunk = (
+        16 * 250
+    )  # the tabular learners' ticks per chunk: the budget is method 2's, in whole chunks
     for name in ("method2_partition", "hand_grid"):
         assert row[name]["budget_ticks"] == max(chunk, row["method2_search_ticks"] // chunk * chunk)
         assert len(row[name]["val_curve"]) >= 1

@@ -8,6 +8,7 @@ Parity (paper scene vs MJX, same primitives, nothing touching, after 30 ticks = 
 the robot's position within 1.5 cm and heading within 0.03 rad (1.7 deg); measured
 5 mm / 0.004 rad for the 8 primitives held, 3.4 mm / 0.007 rad for random sequences.
 """
+
 from __future__ import annotations
 
 import jax
@@ -52,7 +53,7 @@ def test_registered_and_params_validate():
         MjxSceneParams(physics=MjxParams(substeps=0)).validate()
     with pytest.raises(ParamError, match="ball_com_offset"):
         MjxSceneParams(physics=MjxParams(ball_com_offset=0.05)).validate()
-    with pytest.raises(ParamError, match="goal_width"):   # SoccerParams' own checks still run
+    with pytest.raises(ParamError, match="goal_width"):  # SoccerParams' own checks still run
         MjxSceneParams(goal_width=5.0).validate()
 
 
@@ -68,7 +69,7 @@ def test_mjcf_has_the_paper_geometry_and_camera():
     assert np.isclose(m.geom_pos[geom("goal_board"), 1] - m.geom_size[geom("goal_board"), 1], 1.5)
     assert np.isclose(m.geom_size[geom("ball"), 0], 0.045)
     assert np.allclose(2 * m.geom_size[geom("chassis"), :2], (0.45, 0.31))
-    assert np.allclose(m.mat_rgba[m.geom_matid[geom("ball")], :3], (1, 0, 0))        # red ball
+    assert np.allclose(m.mat_rgba[m.geom_matid[geom("ball")], :3], (1, 0, 0))  # red ball
     assert np.allclose(m.mat_rgba[m.geom_matid[geom("goal_board")], :3], (0, 0, 1))  # blue goal
     cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
     assert np.allclose(m.cam_pos[cam], (0, 0, p.camera.height))
@@ -78,7 +79,7 @@ def test_mjcf_has_the_paper_geometry_and_camera():
     assert np.isclose(m.cam_fovy[cam], fovy_deg(p.camera))
     # Only the contacts that matter, as explicit pairs.
     assert m.npair == 6 and np.all(m.geom_contype == 0) and np.all(m.geom_conaffinity == 0)
-    assert m.nu == 2   # two driven wheels
+    assert m.nu == 2  # two driven wheels
 
 
 def test_small_cpu_linalg_matches_numpy_and_leaves_no_lapack_calls():
@@ -106,10 +107,11 @@ def test_small_cpu_linalg_matches_numpy_and_leaves_no_lapack_calls():
     for left, lower, trans, unit in itertools.product([True, False], repeat=4):
         m = tri if lower else np.swapaxes(tri, -1, -2)
         b = rng.normal(size=(5, 12, 3) if left else (5, 3, 12)).astype(np.float32)
-        x = lax.linalg.triangular_solve(m, b, left_side=left, lower=lower, transpose_a=trans,
-                                        unit_diagonal=unit)
+        x = lax.linalg.triangular_solve(
+            m, b, left_side=left, lower=lower, transpose_a=trans, unit_diagonal=unit
+        )
         eye = np.eye(12, dtype=np.float32)
-        eff = np.tril(m) if lower else np.triu(m)   # only the named triangle is read
+        eff = np.tril(m) if lower else np.triu(m)  # only the named triangle is read
         if unit:
             eff = eff * (1 - eye) + eye
         op = np.swapaxes(eff, -1, -2) if trans else eff
@@ -135,11 +137,11 @@ def test_standin_observation_is_the_reduced_noisy_image():
     keys = jax.random.split(jax.random.PRNGKey(0), 256)
     x_ideal = ideal.observe(pose, None, keys[0], pi).x
     xs = jax.vmap(lambda k: standin.observe(pose, None, k, ps).x)(keys)
-    assert np.all(np.asarray(xs[:, :4]) == np.round(np.asarray(xs[:, :4])))   # whole pixels
+    assert np.all(np.asarray(xs[:, :4]) == np.round(np.asarray(xs[:, :4])))  # whole pixels
     mean = np.asarray(xs.mean(0))
-    assert np.allclose(mean[:4], np.asarray(x_ideal[:4]) / 4, atol=0.3)       # features / 4
-    assert np.all(np.asarray(xs.std(0))[:4] > 0.5)                             # noisy
-    assert np.isclose(mean[4], x_ideal[4], atol=0.05)                          # x5 is a ratio
+    assert np.allclose(mean[:4], np.asarray(x_ideal[:4]) / 4, atol=0.3)  # features / 4
+    assert np.all(np.asarray(xs.std(0))[:4] > 0.5)  # noisy
+    assert np.isclose(mean[4], x_ideal[4], atol=0.05)  # x5 is a ratio
 
 
 def _c_rollout(params, primitives, robot=(0.0, 0.0), ball=(1.35, -1.35)):
@@ -148,8 +150,8 @@ def _c_rollout(params, primitives, robot=(0.0, 0.0), ball=(1.35, -1.35)):
     i, d = ModelIndex.of(m), mujoco.MjData(m)
     scene_rest = make_scene("mjx", params=params)._rest_qpos
     d.qpos[:] = scene_rest
-    d.qpos[i.robot_qpos:i.robot_qpos + 2] = robot
-    d.qpos[i.ball_qpos:i.ball_qpos + 2] = ball
+    d.qpos[i.robot_qpos : i.robot_qpos + 2] = robot
+    d.qpos[i.ball_qpos : i.ball_qpos + 2] = ball
     table = np.array(wheel_commands(params.primitive_set)) * params.max_speed
     out = []
     for a in primitives:
@@ -157,7 +159,7 @@ def _c_rollout(params, primitives, robot=(0.0, 0.0), ball=(1.35, -1.35)):
         d.ctrl[:] = (left, right)
         for _ in range(params.physics.substeps):
             mujoco.mj_step(m, d)
-        out.append(d.qpos[i.robot_qpos:i.robot_qpos + 4].copy())
+        out.append(d.qpos[i.robot_qpos : i.robot_qpos + 4].copy())
     return np.array(out)
 
 
@@ -174,8 +176,10 @@ def test_standin_wheels_slip_where_the_ideal_ones_grip():
         for physics in (MjxParams(), MjxParams.standin()):
             pose = _c_rollout(MjxSceneParams(physics=physics), prims)[-1]
             # Position error plus the heading error seen at the robot's front edge.
-            errs.append(np.linalg.norm(pose[:2] - np.asarray(s.world.robot_xy))
-                        + 0.5 * p.robot_length * _angle(pose[3] - s.world.theta))
+            errs.append(
+                np.linalg.norm(pose[:2] - np.asarray(s.world.robot_xy))
+                + 0.5 * p.robot_length * _angle(pose[3] - s.world.theta)
+            )
         ideal, slip = errs
         assert ideal < POS_TOL and slip > max(5 * ideal, 0.02), (ideal, slip)
 
@@ -191,7 +195,7 @@ def test_kick_is_nearly_elastic_and_keeps_the_ball_down():
     i = ModelIndex.of(m)
     for robot_y, ball_y in ((-1.0, 0.0), (-0.6, 0.0), (-1.0, 0.3)):
         d = mujoco.MjData(m)
-        d.qpos[i.robot_qpos:i.robot_qpos + 2] = (0.0, robot_y)
+        d.qpos[i.robot_qpos : i.robot_qpos + 2] = (0.0, robot_y)
         d.qpos[i.robot_qpos + 3] = np.pi / 2
         d.qpos[i.ball_qpos + 1] = ball_y
         for _ in range(50):
@@ -204,7 +208,7 @@ def test_kick_is_nearly_elastic_and_keeps_the_ball_down():
                 robot_v = d.qvel[i.robot_dof + 1]
             peak, top = max(peak, d.qvel[i.ball_dof + 1]), max(top, d.qpos[i.ball_qpos + 2])
         assert robot_v is not None and 1.5 < peak / robot_v < 2.6, peak / robot_v
-        assert top < 0.02   # no hop
+        assert top < 0.02  # no hop
 
 
 # --- the jitted MJX rollout (slow: compiled once for the module) ---------------------
@@ -213,18 +217,18 @@ FAR = (1.35, -1.35)
 STARTS = [((0.0, 0.0), 0.0, FAR, (0, 0), f"hold{a}") for a in range(8)] + [
     ((0.0, 0.0), 0.0, FAR, (0, 0), "random0"),
     ((0.0, 0.0), 0.0, FAR, (0, 0), "random1"),
-    ((0.0, 0.0), 0.0, (0.0, 1.3), (0.0, 2.0), "hold0"),      # 10: ball rolls into the goal
-    ((-0.5, -0.5), 0.0, (1.3, 0.0), (2.0, 0.0), "hold6"),    # 11: ball rolls out at the side
-    ((1.2, -0.8), 0.0, (-1.0, 1.0), (0, 0), "hold0"),        # 12: robot drives off the field
-    ((0.0, -1.0), np.pi / 2, (0.0, 0.0), (0, 0), "hold0"),   # 13: robot kicks the ball
+    ((0.0, 0.0), 0.0, (0.0, 1.3), (0.0, 2.0), "hold0"),  # 10: ball rolls into the goal
+    ((-0.5, -0.5), 0.0, (1.3, 0.0), (2.0, 0.0), "hold6"),  # 11: ball rolls out at the side
+    ((1.2, -0.8), 0.0, (-1.0, 1.0), (0, 0), "hold0"),  # 12: robot drives off the field
+    ((0.0, -1.0), np.pi / 2, (0.0, 0.0), (0, 0), "hold0"),  # 13: robot kicks the ball
 ]
 
 
 def _sequences():
     rng = np.random.default_rng(0)
     seqs = {f"hold{a}": np.full(TICKS, a) for a in range(8)}
-    seqs["random0"] = rng.integers(0, 8, TICKS)                        # a new primitive every tick
-    seqs["random1"] = np.repeat(rng.integers(0, 8, TICKS // 5), 5)     # held for 5 ticks
+    seqs["random0"] = rng.integers(0, 8, TICKS)  # a new primitive every tick
+    seqs["random1"] = np.repeat(rng.integers(0, 8, TICKS // 5), 5)  # held for 5 ticks
     return np.stack([seqs[name] for *_, name in STARTS]).astype(np.int32)
 
 
@@ -258,8 +262,15 @@ def runs():
 
     final, trace = rollout(jnp.asarray(prims), params)
     short = rollout(jnp.asarray(prims), params.replace(trial_ticks=12))[0]
-    return dict(scene=scene, params=params, final=final, trace=trace, short=short,
-                paper=paper_rollout(jnp.asarray(prims)), start=jax.vmap(start)(*args))
+    return dict(
+        scene=scene,
+        params=params,
+        final=final,
+        trace=trace,
+        short=short,
+        paper=paper_rollout(jnp.asarray(prims)),
+        start=jax.vmap(start)(*args),
+    )
 
 
 @pytest.mark.slow
@@ -281,7 +292,7 @@ def test_events_goal_ball_out_robot_out_timeout_and_absorbing(runs):
     assert int(final.event[10]) == GOAL
     assert int(final.event[11]) == BALL_OUT
     assert int(final.event[12]) == ROBOT_OUT
-    for env in (10, 11, 12):   # terminal states are absorbing: nothing moves, the clock stops
+    for env in (10, 11, 12):  # terminal states are absorbing: nothing moves, the clock stops
         k = int(np.argmax(np.asarray(events[:, env]) != RUNNING))
         assert np.allclose(poses.robot_xy[k:, env], poses.robot_xy[k, env])
         assert np.allclose(poses.ball_xy[k:, env], poses.ball_xy[k, env])
@@ -295,27 +306,31 @@ def test_events_goal_ball_out_robot_out_timeout_and_absorbing(runs):
 @pytest.mark.slow
 def test_the_robot_kicks_the_ball_forward_on_mjx(runs):
     qvel, idx = np.asarray(runs["trace"][4][:, 13]), runs["scene"].index
-    ball_v, robot_v = qvel[:, idx.ball_dof + 1], qvel[:, idx.robot_dof + 1]   # along +y
+    ball_v, robot_v = qvel[:, idx.ball_dof + 1], qvel[:, idx.robot_dof + 1]  # along +y
     hit = int(np.argmax(ball_v > 0.05))
     assert hit > 0 and robot_v[hit - 1] > 0.9
     # At the end of the kick's tick the ball outruns the robot (the peak is checked on
     # C MuJoCo substep by substep; MJX matches it to 4 digits) and stays on the floor.
-    assert ball_v[hit:hit + 2].max() > 1.1 * robot_v[hit - 1], (ball_v[hit - 1:hit + 3], robot_v[hit - 1])
+    assert ball_v[hit : hit + 2].max() > 1.1 * robot_v[hit - 1], (
+        ball_v[hit - 1 : hit + 3],
+        robot_v[hit - 1],
+    )
     ball_z = np.asarray(runs["final"].world.data.qpos[13, idx.ball_qpos + 2])
     assert abs(ball_z) < 0.02
 
 
 @pytest.mark.slow
 def test_observation_is_one_tick_late_with_lost_side_memory(runs):
-    scene, params = runs["scene"], runs["params"]
+    params = runs["params"]
     poses, obs = runs["trace"][0], runs["trace"][1]
-    env = 6   # spinning left: ball and goal come and go
+    env = 6  # spinning left: ball and goal come and go
     view = jax.vmap(lambda r, th, b: project_scene(r, th, b, params))(
-        poses.robot_xy[:-1, env], poses.theta[:-1, env], poses.ball_xy[:-1, env])
-    assert np.allclose(obs.x[1:, env], view.x, atol=1e-3)          # obs at t: the pose at t - 1
+        poses.robot_xy[:-1, env], poses.theta[:-1, env], poses.ball_xy[:-1, env]
+    )
+    assert np.allclose(obs.x[1:, env], view.x, atol=1e-3)  # obs at t: the pose at t - 1
     assert np.array_equal(obs.visible[1:, env], view.visible)
     vis = np.asarray(obs.visible[:, env])
-    assert vis.any() and (~vis).any()   # things were lost and found again
+    assert vis.any() and (~vis).any()  # things were lost and found again
     side = np.asarray(obs.side[:, env])
     x = np.asarray(obs.x[:, env])
     for t in range(1, TICKS):
@@ -323,7 +338,7 @@ def test_observation_is_one_tick_late_with_lost_side_memory(runs):
             if vis[t, k]:
                 assert side[t, k] == (-1 if x[t, col] < 0 else 1)
             else:
-                assert side[t, k] == side[t - 1, k]   # remembered from the last sighting
+                assert side[t, k] == side[t - 1, k]  # remembered from the last sighting
     start = runs["start"]
     assert np.all(np.asarray(start.t) == 0) and np.all(np.asarray(start.event) == RUNNING)
 
@@ -335,7 +350,8 @@ def test_random_rollouts_run_on_the_mjx_scene():
     scene = make_scene("mjx")
     params = scene.default_params()
     result, prims, keep = jax.jit(lambda k: random_rollouts(scene, params, k, 6, 4))(
-        jax.random.PRNGKey(0))
+        jax.random.PRNGKey(0)
+    )
     assert np.all(np.asarray(result.ticks) >= 1) and np.all(np.asarray(result.ticks) <= 4)
     assert np.all(np.asarray(result.start_obs.visible))
 

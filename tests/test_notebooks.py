@@ -1,4 +1,5 @@
 """The notebooks run top to bottom (smoke budgets) in a real kernel; a failing cell fails the test."""
+
 from pathlib import Path
 
 import nbformat
@@ -11,13 +12,20 @@ NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
 def execute(nb, cwd: Path, timeout: int = 300):
     """Run every cell in order in a fresh python3 kernel; raises CellExecutionError on the first error."""
-    NotebookClient(nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(cwd)}}).execute()
+    NotebookClient(
+        nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(cwd)}}
+    ).execute()
     return nb
 
 
 def errors(nb) -> list[str]:
-    return [o.get("ename", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-            if o.get("output_type") == "error"]
+    return [
+        o.get("ename", "")
+        for c in nb.cells
+        if c.cell_type == "code"
+        for o in c.get("outputs", [])
+        if o.get("output_type") == "error"
+    ]
 
 
 def test_there_are_the_three_notebooks():
@@ -37,9 +45,13 @@ def test_notebook_runs_top_to_bottom(name):
 
 
 def test_a_failing_cell_fails(tmp_path):
-    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("x = 1"),
-                                         nbformat.v4.new_code_cell("raise ValueError('broken cell')"),
-                                         nbformat.v4.new_code_cell("y = 2")])
+    nb = nbformat.v4.new_notebook(
+        cells=[
+            nbformat.v4.new_code_cell("x = 1"),
+            nbformat.v4.new_code_cell("raise ValueError('broken cell')"),
+            nbformat.v4.new_code_cell("y = 2"),
+        ]
+    )
     with pytest.raises(CellExecutionError, match="broken cell"):
         execute(nb, tmp_path, timeout=60)
     assert nb.cells[2].get("execution_count") is None  # nothing after the failing cell ran

@@ -1,4 +1,5 @@
 """The NumPy step of the benchmark and the JAX paper scene agree: two implementations, one model."""
+
 from __future__ import annotations
 
 from functools import partial
@@ -25,9 +26,13 @@ def _starts(key, params, n):
     ahead = w.robot_xy + 0.3 * heading + offset[:, None] * left
     near = (jnp.arange(n) % 2 == 0)[:, None]
     moving = jax.random.normal(jax.random.fold_in(key, 1), (n, 2))
-    return s.replace(world=w.replace(ball_xy=jnp.where(near, ahead, w.ball_xy),
-                                     ball_vel=jnp.where(near, 0.0, moving),
-                                     wheels=jax.random.uniform(key, (n, 2), minval=-1.1, maxval=1.1)))
+    return s.replace(
+        world=w.replace(
+            ball_xy=jnp.where(near, ahead, w.ball_xy),
+            ball_vel=jnp.where(near, 0.0, moving),
+            wheels=jax.random.uniform(key, (n, 2), minval=-1.1, maxval=1.1),
+        )
+    )
 
 
 @pytest.mark.parametrize("delay", [1, 0])
@@ -37,20 +42,28 @@ def test_numpy_step_matches_the_jax_step(delay):
     state = _starts(jax.random.PRNGKey(delay), params, n)
     ref = NumpyPaperStep(params, dtype=np.float64)
     np_state = from_jax_state(state, np.float64)
-    prims = np.asarray(jax.random.randint(jax.random.PRNGKey(9), (ticks, n), 0, SCENE.num_primitives))
+    prims = np.asarray(
+        jax.random.randint(jax.random.PRNGKey(9), (ticks, n), 0, SCENE.num_primitives)
+    )
     step = jax.jit(SCENE.step_batch)
     contacts = 0
-    tie = np.zeros((n, 2), bool)   # an object once seen dead centre: its remembered side is a coin toss
+    tie = np.zeros(
+        (n, 2), bool
+    )  # an object once seen dead centre: its remembered side is a coin toss
     for k in range(ticks):
         prev_vel = np_state["ball_vel"]
         state = step(state, jnp.asarray(prims[k]), params)
         np_state = ref.step(np_state, prims[k])
-        contacts += int(np.sum(np.linalg.norm(np_state["ball_vel"] - prev_vel * 0.8, axis=1) > 1e-3))
+        contacts += int(
+            np.sum(np.linalg.norm(np_state["ball_vel"] - prev_vel * 0.8, axis=1) > 1e-3)
+        )
         got = from_jax_state(state, np.float64)
         np.testing.assert_array_equal(got["event"], np_state["event"], err_msg=f"tick {k}")
         np.testing.assert_array_equal(got["t"], np_state["t"])
         for key in ("robot_xy", "wheels", "ball_xy", "ball_vel"):
-            np.testing.assert_allclose(got[key], np_state[key], atol=2e-4, err_msg=f"{key} tick {k}")
+            np.testing.assert_allclose(
+                got[key], np_state[key], atol=2e-4, err_msg=f"{key} tick {k}"
+            )
         dth = (got["theta"] - np_state["theta"] + np.pi) % (2 * np.pi) - np.pi
         np.testing.assert_allclose(dth, 0.0, atol=2e-5)
         # Features: visibility flags may differ only for a ball grazing an image edge.
@@ -61,8 +74,8 @@ def test_numpy_step_matches_the_jax_step(delay):
         tie |= got["visible"] & (np.abs(got["x"][:, [1, 3]]) < 1e-2)
         ok = same & ~tie
         np.testing.assert_array_equal(got["side"][ok], np_state["side"][ok])
-    assert contacts > 50                      # the comparison covered many kicks and pushes
-    assert np.any(np_state["event"] != 0)     # and some terminal, frozen envs
+    assert contacts > 50  # the comparison covered many kicks and pushes
+    assert np.any(np_state["event"] != 0)  # and some terminal, frozen envs
 
 
 def test_numpy_step_float32_is_close_too():
@@ -87,7 +100,11 @@ def test_throughput_smoke_writes_results(tmp_path):
         assert entry["jax"]["ticks_per_s"] > 0 and entry["numpy"]["ticks_per_s"] > 0
         assert entry["jax"]["compile_s"] > 0
         if entry["c"] is not None:
-            assert entry["c"]["ticks_per_s"] > 0 and entry["ratio_vs_c"] > 0 and entry["ratio_vs_c_cpu"] > 0
+            assert (
+                entry["c"]["ticks_per_s"] > 0
+                and entry["ratio_vs_c"] > 0
+                and entry["ratio_vs_c_cpu"] > 0
+            )
             # JAX and C alternate, one call each per round (smoke: 2 rounds).
             rounds = entry["ratio_vs_c_cpu_rounds"]
             assert len(rounds) == 2 and entry["ratio_vs_c_cpu_median_round"] == np.median(rounds)

@@ -1,4 +1,5 @@
 """The paper scene's dynamics: PWS kinematics, motor lag, ball decay and kick, events, delay, resets."""
+
 from __future__ import annotations
 
 import jax
@@ -40,18 +41,22 @@ def test_forward_runs_straight_at_max_speed_after_the_lag():
     states = _run(SCENE.state_at([-0.9, -0.9], theta, FAR_BALL, P), PRIM["forward"], 40)
     xy = np.array([np.asarray(s.world.robot_xy) for s in states])
     th = np.array([float(s.world.theta) for s in states])
-    np.testing.assert_allclose(th, theta, atol=1e-6)           # no turning
+    np.testing.assert_allclose(th, theta, atol=1e-6)  # no turning
     step = np.diff(xy, axis=0)
     heading = np.arctan2(step[:, 1], step[:, 0])
-    np.testing.assert_allclose(heading, theta, atol=1e-5)      # along the heading
+    np.testing.assert_allclose(heading, theta, atol=1e-5)  # along the heading
     speed = np.hypot(step[:, 0], step[:, 1]) / P.tick
     np.testing.assert_allclose(speed[-10:], P.max_speed, rtol=1e-4)  # settled (30 ticks = 10 lags)
-    assert speed[0] < 0.5 * P.max_speed                          # the lag: the first tick is slow
-    assert np.all(np.diff(speed) >= -1e-6)                       # and the speed only grows
+    assert speed[0] < 0.5 * P.max_speed  # the lag: the first tick is slow
+    assert np.all(np.diff(speed) >= -1e-6)  # and the speed only grows
     # Backward is the mirror image in time.
-    back = _run(_settled(SCENE.state_at([0.0, 0.0], theta, FAR_BALL, P), [-1.1, -1.1]), PRIM["backward"], 1)
+    back = _run(
+        _settled(SCENE.state_at([0.0, 0.0], theta, FAR_BALL, P), [-1.1, -1.1]), PRIM["backward"], 1
+    )
     d = np.asarray(back[1].world.robot_xy)
-    np.testing.assert_allclose(d, -P.max_speed * P.tick * np.array([np.cos(theta), np.sin(theta)]), rtol=1e-4)
+    np.testing.assert_allclose(
+        d, -P.max_speed * P.tick * np.array([np.cos(theta), np.sin(theta)]), rtol=1e-4
+    )
 
 
 def test_spin_turns_at_max_turn_rate_in_place():
@@ -62,7 +67,7 @@ def test_spin_turns_at_max_turn_rate_in_place():
         np.testing.assert_allclose(rate[-10:], sign * P.max_turn_rate, rtol=1e-4)
         assert abs(rate[0]) < 0.5 * P.max_turn_rate
         np.testing.assert_allclose(np.asarray(states[-1].world.robot_xy), [0.1, -0.2], atol=1e-6)
-        assert np.all(np.abs(th) <= np.pi)                      # heading stays wrapped
+        assert np.all(np.abs(th) <= np.pi)  # heading stays wrapped
 
 
 def test_one_wheel_primitive_pivots_about_the_stopped_wheel():
@@ -74,7 +79,7 @@ def test_one_wheel_primitive_pivots_about_the_stopped_wheel():
         th = float(s.world.theta)
         pivots.append(np.asarray(s.world.robot_xy) + half_w * np.array([-np.sin(th), np.cos(th)]))
     np.testing.assert_allclose(np.array(pivots), np.tile(pivots[0], (21, 1)), atol=2e-4)
-    assert float(_run(state, PRIM["fwd_left"], 1)[1].world.theta) > 0    # turning left
+    assert float(_run(state, PRIM["fwd_left"], 1)[1].world.theta) > 0  # turning left
 
 
 def test_motor_lag_is_first_order_with_time_constant_motor_lag():
@@ -83,7 +88,9 @@ def test_motor_lag_is_first_order_with_time_constant_motor_lag():
         states = _run(SCENE.state_at([0.0, 0.0], 0.0, FAR_BALL, p), PRIM["fwd_right"], 8, p)
         n = np.arange(9)
         expected = P.max_speed * (1 - np.exp(-n * P.tick / lag))
-        np.testing.assert_allclose([float(s.world.wheels[0]) for s in states], expected, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            [float(s.world.wheels[0]) for s in states], expected, rtol=1e-5, atol=1e-6
+        )
         np.testing.assert_allclose([float(s.world.wheels[1]) for s in states], 0.0, atol=1e-7)
     # Reversing the command: the wheel passes through zero after tau * ln 2.
     p = P
@@ -91,7 +98,9 @@ def test_motor_lag_is_first_order_with_time_constant_motor_lag():
     states = _run(state, PRIM["backward"], 6)
     n = np.arange(7)
     expected = P.max_speed * (-1 + 2 * np.exp(-n * P.tick / P.motor_lag))
-    np.testing.assert_allclose([float(s.world.wheels[0]) for s in states], expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        [float(s.world.wheels[0]) for s in states], expected, rtol=1e-5, atol=1e-6
+    )
 
 
 def test_distance_from_rest_converges_to_the_continuous_first_order_integral():
@@ -106,8 +115,8 @@ def test_distance_from_rest_converges_to_the_continuous_first_order_integral():
         for _ in range(3):
             s = step(s, PRIM["forward"], p)
         errors.append(abs(float(s.world.robot_xy[0]) / exact - 1))
-    assert errors[1] < 0.025 and errors[1] < 0.35 * errors[0], errors   # first-order convergence
-    assert exact < 0.5 * v * T                      # the lag costs more than half the distance
+    assert errors[1] < 0.025 and errors[1] < 0.35 * errors[0], errors  # first-order convergence
+    assert exact < 0.5 * v * T  # the lag costs more than half the distance
 
 
 @pytest.mark.parametrize("substeps", [1, 2, 3])
@@ -123,8 +132,12 @@ def test_free_ball_decays_by_0_8_per_tick(substeps):
     vel, xy = np.array(vel), np.array(xy)
     np.testing.assert_allclose(vel, np.array([1.0, 0.5]) * 0.8 ** np.arange(6)[:, None], rtol=1e-5)
     moves = np.diff(xy, axis=0)
-    np.testing.assert_allclose(moves[1:] / moves[:-1], 0.8, rtol=1e-4)   # distance per tick decays too
-    np.testing.assert_allclose(moves[:, 0] * 0.5 - moves[:, 1] * 1.0, 0.0, atol=1e-7)  # in a straight line
+    np.testing.assert_allclose(
+        moves[1:] / moves[:-1], 0.8, rtol=1e-4
+    )  # distance per tick decays too
+    np.testing.assert_allclose(
+        moves[:, 0] * 0.5 - moves[:, 1] * 1.0, 0.0, atol=1e-7
+    )  # in a straight line
 
 
 def test_ball_decay_period_reading_per_second():
@@ -153,7 +166,7 @@ def test_walls_bounce_the_ball_and_hold_the_robot():
         xs.append(float(s.world.ball_xy[0]))
     assert int(s.event) == RUNNING
     assert max(xs) <= half - 0.5 * P.ball_diameter + 1e-6
-    assert float(s.world.ball_vel[0]) < 0 and xs[-1] < xs[0]           # it came back
+    assert float(s.world.ball_vel[0]) < 0 and xs[-1] < xs[0]  # it came back
     open_field = P.replace(ball_decay_period=1.0)
     o = SCENE.state_at([-1.0, -1.0], -np.pi / 2, [half - 0.2, 0.0], open_field, ball_vel=(2.0, 0.0))
     for _ in range(20):
@@ -186,8 +199,10 @@ def test_kick_from_the_front_sends_the_ball_forward_faster_than_the_robot():
     vel = np.asarray(s.world.ball_vel)
     speed = np.linalg.norm(vel)
     assert speed > 1.5 * P.max_speed
-    assert speed == pytest.approx(2 * P.max_speed, rel=1e-3)   # elastic off an infinitely heavy robot
-    assert np.dot(vel, heading) / speed > 0.999                 # straight ahead
+    assert speed == pytest.approx(
+        2 * P.max_speed, rel=1e-3
+    )  # elastic off an infinitely heavy robot
+    assert np.dot(vel, heading) / speed > 0.999  # straight ahead
     # The ball runs away from the robot for a while.
     s2 = STEP(s, PRIM["forward"], P)
     robot_move = np.linalg.norm(np.asarray(s2.world.robot_xy - s.world.robot_xy))
@@ -209,8 +224,8 @@ def test_spinning_robot_kicks_with_the_face_that_moves_into_the_ball():
         vel = np.asarray(STEP(state, PRIM["spin_left"], P).world.ball_vel)
         speeds[ly] = np.linalg.norm(vel)
         if ly < 0:
-            assert vel[0] > 0.9 * speeds[ly]                     # pushed forward, along the face normal
-    assert speeds[0.08] == 0.0                                   # that face moves away from the ball
+            assert vel[0] > 0.9 * speeds[ly]  # pushed forward, along the face normal
+    assert speeds[0.08] == 0.0  # that face moves away from the ball
     # Of the order of the elastic 2 * omega * offset (the offset grows as the robot turns under the ball).
     assert 0.5 * 2 * spin * 0.08 < speeds[-0.08] < 1.5 * 2 * spin * 0.08
 
@@ -247,7 +262,7 @@ def test_goal_between_the_posts_and_ball_out_beside_them():
     assert _event_after(robot, theta, [0.6, 1.46], (0.0, 2.0))[0] == BALL_OUT
     assert _event_after(robot, theta, [-0.5, 1.46], (0.0, 2.0))[0] == BALL_OUT
     # The crossing point decides, not where the ball ends the tick.
-    assert _event_after(robot, theta, [0.40, 1.46], (2.0, 2.0))[0] == GOAL       # ends beside the post
+    assert _event_after(robot, theta, [0.40, 1.46], (2.0, 2.0))[0] == GOAL  # ends beside the post
     assert _event_after(robot, theta, [0.50, 1.49], (-4.0, 1.0))[0] == BALL_OUT  # ends between them
     # Side and bottom lines.
     assert _event_after(robot, theta, [1.46, 0.0], (2.0, 0.0))[0] == BALL_OUT
@@ -255,17 +270,26 @@ def test_goal_between_the_posts_and_ball_out_beside_them():
     # A slow ball in the field is still running.
     assert _event_after(robot, theta, [0.0, 1.40], (0.0, 0.5))[0] == RUNNING
     # A wider goal changes the verdict: the posts are params.
-    assert _event_after(robot, theta, [0.6, 1.46], (0.0, 2.0), params=P.replace(goal_width=1.4))[0] == GOAL
+    assert (
+        _event_after(robot, theta, [0.6, 1.46], (0.0, 2.0), params=P.replace(goal_width=1.4))[0]
+        == GOAL
+    )
 
 
 def test_robot_leaving_the_field_and_timeout():
-    event, s = _event_after([0.0, -1.47], np.pi / 2, [0.5, 0.5], (0.0, 0.0), PRIM["backward"],
-                            wheels=(-1.1, -1.1))
+    event, s = _event_after(
+        [0.0, -1.47], np.pi / 2, [0.5, 0.5], (0.0, 0.0), PRIM["backward"], wheels=(-1.1, -1.1)
+    )
     assert event == ROBOT_OUT
-    event, _ = _event_after([1.47, 0.0], 0.0, [0.5, 0.5], (0.0, 0.0), PRIM["forward"], wheels=(1.1, 1.1))
+    event, _ = _event_after(
+        [1.47, 0.0], 0.0, [0.5, 0.5], (0.0, 0.0), PRIM["forward"], wheels=(1.1, 1.1)
+    )
     assert event == ROBOT_OUT
     p = P.replace(trial_ticks=5)
-    events = [int(s.event) for s in _run(SCENE.state_at([0.0, 0.0], 0.0, FAR_BALL, p), PRIM["spin_left"], 5, p)]
+    events = [
+        int(s.event)
+        for s in _run(SCENE.state_at([0.0, 0.0], 0.0, FAR_BALL, p), PRIM["spin_left"], 5, p)
+    ]
     assert events == [RUNNING] * 5 + [TIMEOUT]
 
 
@@ -275,9 +299,13 @@ def test_terminal_states_are_absorbing(case):
     if case == "goal":
         _, s = _event_after([0.0, -1.0], 0.0, [0.0, 1.46], (0.0, 2.0))
     elif case == "robot_out":
-        _, s = _event_after([0.0, -1.47], np.pi / 2, [0.5, 0.5], (0.0, 0.0), PRIM["backward"], (-1.1, -1.1))
+        _, s = _event_after(
+            [0.0, -1.47], np.pi / 2, [0.5, 0.5], (0.0, 0.0), PRIM["backward"], (-1.1, -1.1)
+        )
     else:
-        _, s = _event_after([0.0, 0.0], 0.0, [0.0, 0.3], (0.3, 0.0), PRIM["forward"], ticks=3, params=p)
+        _, s = _event_after(
+            [0.0, 0.0], 0.0, [0.0, 0.3], (0.3, 0.0), PRIM["forward"], ticks=3, params=p
+        )
     assert int(s.event) == {"goal": GOAL, "robot_out": ROBOT_OUT, "timeout": TIMEOUT}[case]
     assert bool(s.done)
     for prim in range(SCENE.num_primitives):
@@ -295,7 +323,7 @@ def test_observation_lags_one_tick():
         pre = project_scene(before.world.robot_xy, before.world.theta, before.world.ball_xy, P)
         post = project_scene(after.world.robot_xy, after.world.theta, after.world.ball_xy, P)
         np.testing.assert_allclose(np.asarray(after.obs.x), np.asarray(pre.x), rtol=1e-5, atol=1e-4)
-        assert np.abs(np.asarray(post.x) - np.asarray(pre.x)).max() > 1.0   # the pose did change
+        assert np.abs(np.asarray(post.x) - np.asarray(pre.x)).max() > 1.0  # the pose did change
     p0 = P.replace(image_delay_ticks=0)
     s1 = STEP(s0, PRIM["spin_left"], p0)
     post = project_scene(s1.world.robot_xy, s1.world.theta, s1.world.ball_xy, p0)
@@ -327,21 +355,33 @@ def _mirror_world(s):
     flip = jnp.array([-1.0, 1.0])
     theta = jnp.pi - w.theta
     theta = jnp.where(theta > jnp.pi, theta - 2 * jnp.pi, theta)
-    return w.replace(robot_xy=w.robot_xy * flip, theta=theta, wheels=w.wheels[::-1],
-                     ball_xy=w.ball_xy * flip, ball_vel=w.ball_vel * flip)
+    return w.replace(
+        robot_xy=w.robot_xy * flip,
+        theta=theta,
+        wheels=w.wheels[::-1],
+        ball_xy=w.ball_xy * flip,
+        ball_vel=w.ball_vel * flip,
+    )
 
 
 def test_dynamics_are_mirror_symmetric():
     """Reflect the world left-right and swap left/right primitives: the trajectory reflects too."""
-    swap = {"forward": "forward", "backward": "backward", "fwd_left": "fwd_right", "fwd_right": "fwd_left",
-            "back_left": "back_right", "back_right": "back_left", "spin_left": "spin_right",
-            "spin_right": "spin_left"}
+    swap = {
+        "forward": "forward",
+        "backward": "backward",
+        "fwd_left": "fwd_right",
+        "fwd_right": "fwd_left",
+        "back_left": "back_right",
+        "back_right": "back_left",
+        "spin_left": "spin_right",
+        "spin_right": "spin_left",
+    }
     mirror_prim = jnp.array([PRIM[swap[n]] for n in SCENE.primitive_names])
     n = 128
     s = SCENE.reset_batch(jax.random.PRNGKey(7), P, n)
     w = s.world
     ahead = jnp.stack([jnp.cos(w.theta), jnp.sin(w.theta)], -1) * 0.35
-    s = s.replace(world=w.replace(ball_xy=w.robot_xy + ahead))       # frequent contacts
+    s = s.replace(world=w.replace(ball_xy=w.robot_xy + ahead))  # frequent contacts
     m = s.replace(world=_mirror_world(s))
     prims = jax.random.randint(jax.random.PRNGKey(8), (30, n), 0, SCENE.num_primitives)
 
@@ -352,8 +392,12 @@ def test_dynamics_are_mirror_symmetric():
     b = jax.jit(run)(m, mirror_prim[prims])
     ma = jax.vmap(jax.vmap(lambda w: _mirror_world(type("S", (), {"world": w}))))(a.world)
     for name in ("robot_xy", "ball_xy", "ball_vel", "wheels"):
-        np.testing.assert_allclose(np.asarray(getattr(b.world, name)), np.asarray(getattr(ma, name)),
-                                   atol=2e-4, err_msg=name)
+        np.testing.assert_allclose(
+            np.asarray(getattr(b.world, name)),
+            np.asarray(getattr(ma, name)),
+            atol=2e-4,
+            err_msg=name,
+        )
     dth = _wrap(np.asarray(b.world.theta) - np.asarray(ma.theta))
     np.testing.assert_allclose(dth, 0.0, atol=2e-4)
     np.testing.assert_array_equal(np.asarray(a.event), np.asarray(b.event))
@@ -388,12 +432,16 @@ def test_world_keeps_its_heading_cos_sin_derived_from_theta():
 
     s = jax.jit(lambda k: SCENE.reset_batch(k, P, 256))(jax.random.PRNGKey(3))
     prims = jax.random.randint(jax.random.PRNGKey(4), (30, 256), 0, SCENE.num_primitives)
-    s = jax.jit(lambda s, ps: jax.lax.scan(lambda c, a: (SCENE.step_batch(c, a, P), None), s, ps)[0])(s, prims)
+    s = jax.jit(
+        lambda s, ps: jax.lax.scan(lambda c, a: (SCENE.step_batch(c, a, P), None), s, ps)[0]
+    )(s, prims)
     w = s.world
     c, sn = jax.vmap(heading_cos_sin)(w.theta)
     # The same function under another jit: XLA may contract to FMA differently, so 1 ulp.
     np.testing.assert_allclose(np.asarray(w.cos_theta), np.asarray(c), rtol=0, atol=1.2e-7)
     np.testing.assert_allclose(np.asarray(w.sin_theta), np.asarray(sn), rtol=0, atol=1.2e-7)
-    np.testing.assert_allclose(np.asarray(w.cos_theta), np.cos(np.asarray(w.theta, np.float64)), atol=2e-7)
+    np.testing.assert_allclose(
+        np.asarray(w.cos_theta), np.cos(np.asarray(w.theta, np.float64)), atol=2e-7
+    )
     turned = w.replace(theta=-w.theta)
     np.testing.assert_allclose(np.asarray(turned.sin_theta), -np.asarray(w.sin_theta), atol=2e-7)

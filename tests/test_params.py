@@ -1,4 +1,5 @@
 """Params: validation with errors naming the value, and sweeps as a vmap over params."""
+
 from __future__ import annotations
 
 import jax
@@ -6,8 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sensorseg_jax.params import (CameraParams, GridParams, ParamError, SoccerParams,
-                                  check_batch_size)
+from sensorseg_jax.params import (
+    CameraParams,
+    GridParams,
+    ParamError,
+    SoccerParams,
+    check_batch_size,
+)
 from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.scenes.paper import PaperScene
 
@@ -22,20 +28,35 @@ def test_defaults_are_valid_and_are_the_papers():
     GridParams().validate()
 
 
-@pytest.mark.parametrize("field,value", [("field_size", -3.0), ("goal_width", 0.0), ("robot_width", -0.31),
-                                         ("robot_length", -1.0), ("ball_diameter", -0.09),
-                                         ("max_speed", 0.0), ("tick", -0.033), ("motor_lag", -0.1)])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("field_size", -3.0),
+        ("goal_width", 0.0),
+        ("robot_width", -0.31),
+        ("robot_length", -1.0),
+        ("ball_diameter", -0.09),
+        ("max_speed", 0.0),
+        ("tick", -0.033),
+        ("motor_lag", -0.1),
+    ],
+)
 def test_negative_sizes_are_rejected_naming_the_field(field, value):
     with pytest.raises(ParamError, match=rf"{field}={value}"):
         SoccerParams(**{field: value}).validate()
 
 
 def test_other_soccer_ranges():
-    for kw, name in ((dict(ball_decay=1.5), "ball_decay"), (dict(image_delay_ticks=2), "image_delay_ticks"),
-                     (dict(trial_ticks=0), "trial_ticks"), (dict(start_margin=-0.1), "start_margin"),
-                     (dict(substeps=0), "substeps"), (dict(max_speed=float("nan")), "max_speed"),
-                     (dict(camera=CameraParams(fov_deg=200.0)), "camera.fov_deg"),
-                     (dict(camera=CameraParams(image_width=-1.0)), "camera.image_width")):
+    for kw, name in (
+        (dict(ball_decay=1.5), "ball_decay"),
+        (dict(image_delay_ticks=2), "image_delay_ticks"),
+        (dict(trial_ticks=0), "trial_ticks"),
+        (dict(start_margin=-0.1), "start_margin"),
+        (dict(substeps=0), "substeps"),
+        (dict(max_speed=float("nan")), "max_speed"),
+        (dict(camera=CameraParams(fov_deg=200.0)), "camera.fov_deg"),
+        (dict(camera=CameraParams(image_width=-1.0)), "camera.image_width"),
+    ):
         with pytest.raises(ParamError, match=name):
             SoccerParams(**kw).validate()
 
@@ -84,9 +105,11 @@ def test_batch_size_accepts_ints():
 
 def test_validate_skips_tracers():
     """Validation inside jit must not fail on tracers (the values are checked outside)."""
+
     @jax.jit
     def f(speed):
         return SoccerParams(max_speed=speed).validate().max_speed * 2
+
     assert float(f(1.0)) == 2.0
 
 
@@ -114,4 +137,4 @@ def test_vmap_over_params_gives_the_per_param_result():
     # And the rows really differ: distance grows with max_speed.
     dist = np.linalg.norm(np.asarray(states.world.robot_xy), axis=1)
     assert dist[0] < dist[1] < dist[2]
-    assert dist[2] == pytest.approx(dist[0] * 4.0, rel=1e-4)           # kinematics are linear in speed
+    assert dist[2] == pytest.approx(dist[0] * 4.0, rel=1e-4)  # kinematics are linear in speed

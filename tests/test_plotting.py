@@ -1,4 +1,5 @@
 """The scene pictures: a two-panel PNG, the camera view rebuilt from x1..x5, the layering."""
+
 from __future__ import annotations
 
 import subprocess
@@ -10,8 +11,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from sensorseg_jax.params import SoccerParams
-from sensorseg_jax.plotting.scene_views import (draw_camera_view, draw_top_view, goal_ends_from_features,
-                                                save_state_png)
+from sensorseg_jax.plotting.scene_views import (
+    draw_camera_view,
+    draw_top_view,
+    goal_ends_from_features,
+    save_state_png,
+)
 from sensorseg_jax.sensing.camera import project_scene
 
 P = SoccerParams()
@@ -25,9 +30,13 @@ def _red_pixels(path):
 
 def test_two_panel_png_of_a_state(tmp_path):
     robot, theta = np.array([-0.3, -0.6]), np.pi / 2 - 0.1
-    traj = (np.stack([np.linspace(-0.6, -0.3, 10), np.linspace(-1.0, -0.6, 10)], 1),
-            np.stack([np.zeros(10), np.linspace(0.0, 0.2, 10)], 1))
-    seen = save_state_png(tmp_path / "seen.png", robot, theta, [0.0, 0.2], P, trajectory=traj, title="t = 9")
+    traj = (
+        np.stack([np.linspace(-0.6, -0.3, 10), np.linspace(-1.0, -0.6, 10)], 1),
+        np.stack([np.zeros(10), np.linspace(0.0, 0.2, 10)], 1),
+    )
+    seen = save_state_png(
+        tmp_path / "seen.png", robot, theta, [0.0, 0.2], P, trajectory=traj, title="t = 9"
+    )
     hidden = save_state_png(tmp_path / "hidden.png", robot, theta, [1.2, -1.2], P)
     for path in (seen, hidden):
         assert path.exists() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -37,8 +46,10 @@ def test_two_panel_png_of_a_state(tmp_path):
 
 def test_top_view_draws_robot_ball_goal_and_trajectory():
     fig, ax = plt.subplots()
-    draw_top_view(ax, [0.0, 0.0], 0.3, [0.5, 0.5], P, trajectory={"robot": [[0, 0], [0.1, 0.1]], "ball": None})
-    assert len(ax.patches) == 3                       # field, robot, ball
+    draw_top_view(
+        ax, [0.0, 0.0], 0.3, [0.5, 0.5], P, trajectory={"robot": [[0, 0], [0.1, 0.1]], "ball": None}
+    )
+    assert len(ax.patches) == 3  # field, robot, ball
     lines_with = len(ax.lines)
     plt.close(fig)
     fig, ax = plt.subplots()
@@ -66,7 +77,11 @@ def test_goal_ends_rebuilt_from_features_match_the_posts():
         dep = posts[:, 0] * np.cos(theta) + posts[:, 1] * np.sin(theta)
         u = F * lat / dep
         h = F * P.goal_height / dep
-        if not bool(view.visible[1]) or np.any(np.abs(u) > 255) or np.any(h * (P.goal_height - 0.1) / 0.23 > 239):
+        if (
+            not bool(view.visible[1])
+            or np.any(np.abs(u) > 255)
+            or np.any(h * (P.goal_height - 0.1) / 0.23 > 239)
+        ):
             continue
         x = np.asarray(view.x, float)
         u_l, u_r, h_l, h_r = goal_ends_from_features(x[2], x[3], x[4], P)
@@ -90,18 +105,26 @@ def test_camera_view_places_the_ball_disc_from_x1_x2():
 
 
 def test_plotting_does_not_import_scenes():
-    code = ("import sys, sensorseg_jax.plotting.scene_views as m; "
-            "bad = [k for k in sys.modules if k.startswith(('sensorseg_jax.scenes', 'sensorseg_jax.rollouts'))]; "
-            "assert not bad, bad")
+    code = (
+        "import sys, sensorseg_jax.plotting.scene_views as m; "
+        "bad = [k for k in sys.modules if k.startswith(('sensorseg_jax.scenes', 'sensorseg_jax.rollouts'))]; "
+        "assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_readings_figure_draws_every_alternative(tmp_path):
     from sensorseg_jax.plotting.states import readings_figure
+
     row = {"success_rate": 0.3, "success_ci95": [0.28, 0.32]}
-    entries = [{"reading": "defaults", "alternative": "defaults",
-                "rows": {"previous_work": row, "proposed": row, "fixed_length": row}},
-               {"reading": "loops", "alternative": "epsilon 0.1", "rows": {"proposed": row}}]
+    entries = [
+        {
+            "reading": "defaults",
+            "alternative": "defaults",
+            "rows": {"previous_work": row, "proposed": row, "fixed_length": row},
+        },
+        {"reading": "loops", "alternative": "epsilon 0.1", "rows": {"proposed": row}},
+    ]
     path = tmp_path / "readings.png"
     readings_figure(entries, path)
     img = mpimg.imread(path)

@@ -1,5 +1,6 @@
 """`envs.paper_brax` (the paper scene as a brax env, brax policies in the shared harness)
 and the `experiments.ppo_anchor` pipeline end to end."""
+
 from __future__ import annotations
 
 import json
@@ -30,30 +31,48 @@ def test_jitted_reset_and_step_on_a_batch_match_the_scene():
     batch = 8
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
     assert state.obs.shape == (batch, env.observation_size) == (batch, 9) and env.action_size == 8
-    assert np.all(np.asarray(state.obs[:, 5:7]) == 1.0)     # paper starts: ball and goal in view
+    assert np.all(np.asarray(state.obs[:, 5:7]) == 1.0)  # paper starts: ball and goal in view
     scale = env.scene.feature_scale
-    assert np.allclose(np.asarray(state.obs[:, :5]) * scale, np.asarray(state.pipeline_state.obs.x), atol=1e-5)
+    assert np.allclose(
+        np.asarray(state.obs[:, :5]) * scale, np.asarray(state.pipeline_state.obs.x), atol=1e-5
+    )
     primitives = jnp.arange(batch) % 8
-    actions = jax.nn.one_hot(primitives, 8) + 0.1 * jax.random.normal(jax.random.PRNGKey(1), (batch, 8))
+    actions = jax.nn.one_hot(primitives, 8) + 0.1 * jax.random.normal(
+        jax.random.PRNGKey(1), (batch, 8)
+    )
     after = jax.jit(wrapped.step)(state, actions)
-    expect = jax.jit(env.scene.step_batch)(state.pipeline_state, jnp.argmax(actions, -1), env.params)
-    assert np.allclose(np.asarray(after.pipeline_state.world.robot_xy), np.asarray(expect.world.robot_xy))
-    assert np.allclose(np.asarray(after.obs), np.asarray(jax.vmap(env.observe)(expect.obs)), atol=1e-6)
-    assert not np.allclose(np.asarray(after.pipeline_state.world.robot_xy),
-                           np.asarray(state.pipeline_state.world.robot_xy))
+    expect = jax.jit(env.scene.step_batch)(
+        state.pipeline_state, jnp.argmax(actions, -1), env.params
+    )
+    assert np.allclose(
+        np.asarray(after.pipeline_state.world.robot_xy), np.asarray(expect.world.robot_xy)
+    )
+    assert np.allclose(
+        np.asarray(after.obs), np.asarray(jax.vmap(env.observe)(expect.obs)), atol=1e-6
+    )
+    assert not np.allclose(
+        np.asarray(after.pipeline_state.world.robot_xy),
+        np.asarray(state.pipeline_state.world.robot_xy),
+    )
     assert np.all(np.asarray(after.reward) == 0.0) and np.all(np.asarray(after.info["ticks"]) == 1)
 
 
 def test_goal_pays_once_and_ends_the_episode():
     env = PaperBraxEnv(out_reward=-0.5)
     half = 0.5 * env.params.field_size
-    s = env.scene.state_at((0.0, -half + 0.3), 0.5 * np.pi, (0.0, half - 0.02), env.params, ball_vel=(0.0, 3.0))
+    s = env.scene.state_at(
+        (0.0, -half + 0.3), 0.5 * np.pi, (0.0, half - 0.02), env.params, ball_vel=(0.0, 3.0)
+    )
     state = env.reset(jax.random.PRNGKey(0)).replace(pipeline_state=s, obs=env.observe(s.obs))
     step = jax.jit(env.step)
     first = step(state, jnp.zeros(8))
     assert int(first.pipeline_state.event) == GOAL
-    assert float(first.reward) == 1.0 and float(first.done) == 1.0 and float(first.metrics["goal"]) == 1.0
-    again = step(first, jnp.zeros(8))                      # terminal states are absorbing and pay nothing
+    assert (
+        float(first.reward) == 1.0
+        and float(first.done) == 1.0
+        and float(first.metrics["goal"]) == 1.0
+    )
+    again = step(first, jnp.zeros(8))  # terminal states are absorbing and pay nothing
     assert float(again.reward) == 0.0 and float(again.done) == 1.0
     # Ball driven out over the side line: the out reward, once.
     s = env.scene.state_at((0.0, 0.0), 0.0, (half - 0.02, 0.0), env.params, ball_vel=(3.0, 0.0))
@@ -69,16 +88,20 @@ def test_progress_shaping_pays_the_metres_the_ball_comes_closer():
     after = jax.jit(env.step)(state, jnp.zeros(8))
     goal = np.array([0.0, 0.5 * env.params.field_size])
     closer = np.linalg.norm(np.asarray(s.world.ball_xy) - goal) - np.linalg.norm(
-        np.asarray(after.pipeline_state.world.ball_xy) - goal)
+        np.asarray(after.pipeline_state.world.ball_xy) - goal
+    )
     assert closer > 0.01 and np.isclose(float(after.reward), 2.0 * closer, rtol=1e-4)
-    assert float(PaperBraxEnv().step(state, jnp.zeros(8)).reward) == 0.0   # off by default
+    assert float(PaperBraxEnv().step(state, jnp.zeros(8)).reward) == 0.0  # off by default
 
 
 def test_brax_policy_holds_its_primitive_for_action_repeat_ticks():
     env = PaperBraxEnv()
     make_policy = lambda params, deterministic=True: (  # noqa: E731
-        lambda obs, key: (jax.random.normal(key, (8,)) + 0 * obs.sum(), {}))
-    policy = BraxPolicy(params=(), make_policy=make_policy, encode=env.observe, num_primitives=8, action_repeat=3)
+        lambda obs, key: (jax.random.normal(key, (8,)) + 0 * obs.sum(), {})
+    )
+    policy = BraxPolicy(
+        params=(), make_policy=make_policy, encode=env.observe, num_primitives=8, action_repeat=3
+    )
     s = env.scene.reset(jax.random.PRNGKey(0), env.params)
     carry = policy.init(s.obs)
     act = jax.jit(policy.act)
@@ -87,9 +110,9 @@ def test_brax_policy_holds_its_primitive_for_action_repeat_ticks():
         p, carry = act(carry, s.obs, jax.random.PRNGKey(t))
         chosen.append(int(p))
     blocks = np.array(chosen).reshape(3, 3)
-    assert np.all(blocks == blocks[:, :1])                 # constant within each 3-tick block
+    assert np.all(blocks == blocks[:, :1])  # constant within each 3-tick block
     fresh = [int(jnp.argmax(jax.random.normal(jax.random.PRNGKey(t), (8,)))) for t in (0, 3, 6)]
-    assert list(blocks[:, 0]) == fresh                     # re-chosen at ticks 0, 3, 6
+    assert list(blocks[:, 0]) == fresh  # re-chosen at ticks 0, 3, 6
 
 
 @pytest.mark.slow
@@ -98,7 +121,15 @@ def test_smoke_run_writes_the_results(tmp_path):
 
     ppo_anchor.main(["--smoke", "--out", str(tmp_path)])
     d = json.loads((tmp_path / "results.json").read_text())
-    for key in ("success_rate", "success_ci95", "search_ticks", "wall_seconds", "ppo_config", "learning", "trials"):
+    for key in (
+        "success_rate",
+        "success_ci95",
+        "search_ticks",
+        "wall_seconds",
+        "ppo_config",
+        "learning",
+        "trials",
+    ):
         assert key in d, key
     cfg = ppo_anchor.PPOConfig.smoke()
     assert d["trials"] == cfg.trials and d["ppo_config"]["num_timesteps"] == cfg.num_timesteps
@@ -107,7 +138,9 @@ def test_smoke_run_writes_the_results(tmp_path):
     assert 0.0 <= lo <= d["success_rate"] <= hi <= 1.0
     curve = d["learning"]["learning_curve"]
     assert len(curve) == cfg.num_evals and curve[0]["ticks"] == 0
-    assert [c["ticks"] for c in curve] == sorted(c["ticks"] for c in curve) and curve[-1]["ticks"] == d["search_ticks"]
+    assert [c["ticks"] for c in curve] == sorted(c["ticks"] for c in curve) and curve[-1][
+        "ticks"
+    ] == d["search_ticks"]
     assert (tmp_path / "ppo_vs_table1.png").stat().st_size > 1000
 
 

@@ -1,4 +1,5 @@
 """Batched Q-learning (Eq. 1) and the hand-designed grid of the previous work."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,11 +17,22 @@ from sensorseg_jax.sensing.obs import Obs
 
 def test_single_transition_is_eq1():
     q = jnp.array([[0.0, 0.5], [1.0, 2.0]])
-    new = QL.q_update(q, jnp.array([0]), jnp.array([1]), jnp.array([0.3]), jnp.array([1]),
-                      jnp.array([False]), jnp.array([True]), alpha=0.25, gamma=0.9)
+    new = QL.q_update(
+        q,
+        jnp.array([0]),
+        jnp.array([1]),
+        jnp.array([0.3]),
+        jnp.array([1]),
+        jnp.array([False]),
+        jnp.array([True]),
+        alpha=0.25,
+        gamma=0.9,
+    )
     expected = (1 - 0.25) * 0.5 + 0.25 * (0.3 + 0.9 * 2.0)
     assert float(new[0, 1]) == pytest.approx(expected)
-    np.testing.assert_array_equal(np.asarray(new)[[0, 1, 1], [0, 0, 1]], np.asarray(q)[[0, 1, 1], [0, 0, 1]])
+    np.testing.assert_array_equal(
+        np.asarray(new)[[0, 1, 1], [0, 0, 1]], np.asarray(q)[[0, 1, 1], [0, 0, 1]]
+    )
 
 
 def test_batched_update_averages_targets_and_respects_terminal_and_mask():
@@ -72,12 +84,29 @@ def bin_state(obs):
 def test_q_learning_learns_to_reach_the_goal_in_a_small_world():
     scene = make_scene("gridworld")
     params = GridParams(size=20.0, goal_radius=3.0, trial_ticks=100)
-    cfg = QL.QConfig(num_envs=256, chunk_ticks=50, pool_size=512, budget_ticks=256 * 50 * 40,
-                     eval_every_ticks=256 * 50 * 10, val_trials=200, gamma=0.9, epsilon=0.2)
+    cfg = QL.QConfig(
+        num_envs=256,
+        chunk_ticks=50,
+        pool_size=512,
+        budget_ticks=256 * 50 * 40,
+        eval_every_ticks=256 * 50 * 10,
+        val_trials=200,
+        gamma=0.9,
+        epsilon=0.2,
+    )
     starts = ev.make_starts(scene, params, 500, seed=1)
     validate = lambda pol: ev.evaluate(scene, params, starts, pol)["success_rate"]  # noqa: E731
-    q, log = QL.train(scene, params, bin_state, 25, lambda q: BinQPolicy(q=q), cfg, jax.random.PRNGKey(0),
-                      validate, progress=False)
+    q, log = QL.train(
+        scene,
+        params,
+        bin_state,
+        25,
+        lambda q: BinQPolicy(q=q),
+        cfg,
+        jax.random.PRNGKey(0),
+        validate,
+        progress=False,
+    )
     untrained = validate(BinQPolicy(q=jnp.zeros((25, 4))))
     trained = validate(BinQPolicy(q=q))
     assert trained > 0.9 > untrained + 0.3, (trained, untrained)
@@ -94,13 +123,29 @@ def test_config_errors_name_the_field():
 def test_easy_missions_need_an_easiness_and_rank_near_starts_first():
     scene = make_scene("gridworld")
     params = GridParams(size=20.0, goal_radius=3.0, trial_ticks=50)
-    cfg = QL.QConfig(num_envs=64, chunk_ticks=10, pool_size=128, budget_ticks=64 * 10 * 2,
-                     eval_every_ticks=64 * 10, val_trials=50, easy_ticks=64 * 10)
+    cfg = QL.QConfig(
+        num_envs=64,
+        chunk_ticks=10,
+        pool_size=128,
+        budget_ticks=64 * 10 * 2,
+        eval_every_ticks=64 * 10,
+        val_trials=50,
+        easy_ticks=64 * 10,
+    )
     starts = ev.make_starts(scene, params, 50, seed=1)
     validate = lambda pol: ev.evaluate(scene, params, starts, pol)["success_rate"]  # noqa: E731
     with pytest.raises(ParamError, match="easiness"):
-        QL.train(scene, params, bin_state, 25, lambda q: BinQPolicy(q=q), cfg, jax.random.PRNGKey(0), validate,
-                 progress=False)
+        QL.train(
+            scene,
+            params,
+            bin_state,
+            25,
+            lambda q: BinQPolicy(q=q),
+            cfg,
+            jax.random.PRNGKey(0),
+            validate,
+            progress=False,
+        )
     near = lambda o: -jnp.sum((o.x - 10.0) ** 2)  # noqa: E731
     init, chunk = QL.make_chunk(scene, params, bin_state, 25, cfg, easiness=near)
     carry = chunk(init(jax.random.PRNGKey(0)), 0.05)
@@ -108,8 +153,18 @@ def test_easy_missions_need_an_easiness_and_rank_near_starts_first():
     restarted = np.asarray(carry.states.t) < cfg.chunk_ticks
     dist = np.linalg.norm(np.asarray(carry.states.world)[restarted] - 10.0, axis=1)
     assert restarted.any() and np.median(dist) < 6.0
-    q, log = QL.train(scene, params, bin_state, 25, lambda q: BinQPolicy(q=q), cfg, jax.random.PRNGKey(0),
-                      validate, progress=False, easiness=near)
+    q, log = QL.train(
+        scene,
+        params,
+        bin_state,
+        25,
+        lambda q: BinQPolicy(q=q),
+        cfg,
+        jax.random.PRNGKey(0),
+        validate,
+        progress=False,
+        easiness=near,
+    )
     assert log["search_ticks"] == cfg.budget_ticks
 
 
@@ -127,15 +182,32 @@ def _reference_chunk(scene, params, classify, config, c: QL.QCarry) -> QL.QCarry
         done = states.event != RUNNING
         ended = done | (s_next != c.state) | (held >= config.max_action_ticks)
         reward = (states.event == GOAL).astype(jnp.float32)
-        q = QL.q_update(c.q, c.state, c.primitive, reward, s_next, done & (states.event != TIMEOUT), ended,
-                        config.alpha, config.gamma)
+        q = QL.q_update(
+            c.q,
+            c.state,
+            c.primitive,
+            reward,
+            s_next,
+            done & (states.event != TIMEOUT),
+            ended,
+            config.alpha,
+            config.gamma,
+        )
         pick = jax.random.randint(k_pick, done.shape, 0, config.pool_size)
-        states = jax.tree.map(lambda p, s: jnp.where(done.reshape(done.shape + (1,) * (s.ndim - 1)), p[pick], s),
-                              pool, states)
+        states = jax.tree.map(
+            lambda p, s: jnp.where(done.reshape(done.shape + (1,) * (s.ndim - 1)), p[pick], s),
+            pool,
+            states,
+        )
         s_now = jnp.where(done, pool_s[pick], s_next)
         prim = QL.epsilon_greedy(k_act, q, s_now, config.epsilon)
-        return c.replace(states=states, state=jnp.where(ended, s_now, c.state),
-                         primitive=jnp.where(ended, prim, c.primitive), held=jnp.where(ended, 0, held), q=q), None
+        return c.replace(
+            states=states,
+            state=jnp.where(ended, s_now, c.state),
+            primitive=jnp.where(ended, prim, c.primitive),
+            held=jnp.where(ended, 0, held),
+            q=q,
+        ), None
 
     c, _ = jax.lax.scan(tick, c, jax.random.split(k_ticks, config.chunk_ticks))
     return c.replace(key=key)
@@ -145,7 +217,7 @@ def test_deferred_restarts_match_restarting_in_the_same_tick():
     """make_chunk restarts finished trials at the next tick's start (for speed); the learning is
     the same as restarting at once: same Q, states and actions."""
     scene = make_scene("paper")
-    params = scene.default_params().replace(trial_ticks=12)   # many restarts in a short chunk
+    params = scene.default_params().replace(trial_ticks=12)  # many restarts in a short chunk
     th = G.GridThresholds.thirds()
     classify = lambda o: G.grid_state(th, o)  # noqa: E731
     cfg = QL.QConfig(num_envs=64, chunk_ticks=30, pool_size=128, epsilon=0.3)
@@ -153,10 +225,14 @@ def test_deferred_restarts_match_restarting_in_the_same_tick():
     c0 = jax.jit(init)(jax.random.PRNGKey(3))
     fast = jax.jit(chunk)(c0)
     ref = jax.jit(lambda c: _reference_chunk(scene, params, classify, cfg, c))(c0)
-    assert bool(jnp.all(ref.states.t < cfg.chunk_ticks))   # every trial restarted (time-outs at 12, 24)
+    assert bool(
+        jnp.all(ref.states.t < cfg.chunk_ticks)
+    )  # every trial restarted (time-outs at 12, 24)
     assert bool(jnp.all(fast.states.event == RUNNING))  # none left pending at the chunk's end
     for name in ("state", "primitive", "held"):
-        np.testing.assert_array_equal(np.asarray(getattr(fast, name)), np.asarray(getattr(ref, name)), err_msg=name)
+        np.testing.assert_array_equal(
+            np.asarray(getattr(fast, name)), np.asarray(getattr(ref, name)), err_msg=name
+        )
     np.testing.assert_allclose(np.asarray(fast.q), np.asarray(ref.q), atol=1e-6)
     for a, b in zip(jax.tree.leaves(fast.states), jax.tree.leaves(ref.states)):
         np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), atol=1e-3)

@@ -10,6 +10,7 @@ method 1; the script uses the experiments' persistent compilation cache
 first compiled. Cold, that is about three minutes of CPU, so the run is marked slow
 (`python -m pytest -q -m slow`, which CI runs); the default suite checks the blocks' shape.
 """
+
 import os
 import re
 import subprocess
@@ -37,17 +38,28 @@ def test_readme_is_short_and_has_its_python_blocks():
     assert "vmap" in blocks[1]
 
 
-@pytest.mark.slow   # measured: ~190 CPU s with an empty compilation cache, ~70 with a partly warm one
+@pytest.mark.slow  # measured: ~190 CPU s with an empty compilation cache, ~70 with a partly warm one
 def test_readme_python_blocks_run(tmp_path):
     script = tmp_path / "readme_blocks.py"
     script.write_text("\n\n".join(python_blocks(README.read_text())))
-    env = {**os.environ, "SENSORSEG_SMOKE": "1",
-           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    env = {
+        **os.environ,
+        "SENSORSEG_SMOKE": "1",
+        "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+    }
     cache = cache_dir()
     if cache is not None and "JAX_COMPILATION_CACHE_DIR" not in env:
-        env.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
-    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True,
-                          text=True, timeout=600)
+        env.update(
+            JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5"
+        )
+    proc = subprocess.run(
+        [sys.executable, str(script)],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     lines = proc.stdout.strip().splitlines()
     assert re.fullmatch(r"\d+\.\d% success, \d+ states", lines[0]), proc.stdout

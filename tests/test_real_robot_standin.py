@@ -1,4 +1,5 @@
 """The real-robot stand-in experiment end to end on a smoke budget (C MuJoCo engine: quick on CPU)."""
+
 import json
 
 import pytest
@@ -47,7 +48,7 @@ def test_a_rerun_reuses_both_parts_and_a_new_seed_does_not(smoke_run, monkeypatc
     def recompute(*args, **kwargs):
         raise _Recomputed
 
-    monkeypatch.setattr(rrs, "run_method2", recompute)   # any part computed again raises
+    monkeypatch.setattr(rrs, "run_method2", recompute)  # any part computed again raises
     monkeypatch.setattr(rrs, "run_method1", recompute)
     rrs.main(["--smoke", "--scene", "mujoco_c", "--out", str(out), "--seed", "2"])
     assert before == {p.name: p.read_text() for p in (out / "parts").iterdir()}

@@ -1,12 +1,21 @@
 """Batched rollouts: determinism, tick counting, predicates, recorded trajectories."""
+
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sensorseg_jax.rollouts import (EXPIRED, FAILED, GOAL_SCORED, REACHED, batch_rollout,
-                                    random_rollouts, record_rollout, repeat_primitive)
+from sensorseg_jax.rollouts import (
+    EXPIRED,
+    FAILED,
+    GOAL_SCORED,
+    REACHED,
+    batch_rollout,
+    random_rollouts,
+    record_rollout,
+    repeat_primitive,
+)
 from sensorseg_jax.scenes import GOAL, ROBOT_OUT, RUNNING, make_scene
 
 PAPER = make_scene("paper")
@@ -43,13 +52,15 @@ def test_random_rollouts_outcomes_and_ticks_are_consistent():
     assert np.all(np.asarray(prims) >= 0) and np.all(np.asarray(prims) < PAPER.num_primitives)
     assert len(np.unique(np.asarray(prims))) == PAPER.num_primitives
     reached = outcome == REACHED
-    assert reached.sum() > 10 and (outcome == EXPIRED).sum() > 0        # both happen in 40 ticks
+    assert reached.sum() > 10 and (outcome == EXPIRED).sum() > 0  # both happen in 40 ticks
     np.testing.assert_array_equal(np.asarray(result.final.obs.visible[:, 0])[reached], False)
     np.testing.assert_array_equal(event[reached | (outcome == EXPIRED)], RUNNING)
     np.testing.assert_array_equal(ticks[outcome == EXPIRED], 40)
     np.testing.assert_array_equal(event[outcome == GOAL_SCORED], GOAL)
     assert np.all((event[outcome == FAILED] != RUNNING) & (event[outcome == FAILED] != GOAL))
-    np.testing.assert_array_equal(np.asarray(result.final.t), ticks)   # fresh starts: t counts the ticks
+    np.testing.assert_array_equal(
+        np.asarray(result.final.t), ticks
+    )  # fresh starts: t counts the ticks
     np.testing.assert_array_equal(np.asarray(result.start_obs.observed), True)
 
 
@@ -60,7 +71,9 @@ def test_ticks_match_a_plain_python_loop():
     step = jax.jit(PAPER.step)
     for i in range(10):
         s = jax.tree.map(lambda a: a[i], states)
-        np.testing.assert_allclose(np.asarray(s.obs.x), np.asarray(result.start_obs.x[i]), rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(
+            np.asarray(s.obs.x), np.asarray(result.start_obs.x[i]), rtol=1e-5, atol=1e-4
+        )
         n = 0
         while n < 40:
             s = step(s, prims[i], PP)
@@ -68,13 +81,16 @@ def test_ticks_match_a_plain_python_loop():
             if int(s.event) != RUNNING or not bool(s.obs.visible[0]):
                 break
         assert n == int(result.ticks[i]), i
-        np.testing.assert_allclose(np.asarray(s.world.robot_xy), np.asarray(result.final.world.robot_xy[i]),
-                                   atol=1e-5)
+        np.testing.assert_allclose(
+            np.asarray(s.world.robot_xy), np.asarray(result.final.world.robot_xy[i]), atol=1e-5
+        )
 
 
 def test_skipped_starts_cost_no_ticks():
-    keep_right = lambda obs, args: obs.x[1] < 0.0      # skip starts with the ball left of centre
-    run = jax.jit(lambda key: random_rollouts(PAPER, PP, key, 128, 15, ball_lost, start_filter=keep_right))
+    keep_right = lambda obs, args: obs.x[1] < 0.0  # skip starts with the ball left of centre
+    run = jax.jit(
+        lambda key: random_rollouts(PAPER, PP, key, 128, 15, ball_lost, start_filter=keep_right)
+    )
     result, _, keep = run(jax.random.PRNGKey(2))
     keep, ticks = np.asarray(keep), np.asarray(result.ticks)
     np.testing.assert_array_equal(keep, np.asarray(result.start_obs.x[:, 1]) >= 0.0)
@@ -88,8 +104,9 @@ def test_skipped_starts_cost_no_ticks():
 
 
 def test_batch_rollout_on_the_grid_counts_exact_ticks():
-    starts = jax.vmap(lambda xy: GRID.state_at(xy, GP))(jnp.array([[10.0, 10.0], [40.0, 50.0],
-                                                                    [99.5, 3.0], [47.0, 10.0]]))
+    starts = jax.vmap(lambda xy: GRID.state_at(xy, GP))(
+        jnp.array([[10.0, 10.0], [40.0, 50.0], [99.5, 3.0], [47.0, 10.0]])
+    )
     right = jnp.full(4, GRID.primitive_names.index("right"))
     # Stop on reaching x = 48: 38 ticks from x = 10; from x = 40 the goal circle (x = 45) ends it
     # after 5; pushing against the wall it expires; from x = 47 it takes one tick.
@@ -98,10 +115,15 @@ def test_batch_rollout_on_the_grid_counts_exact_ticks():
     np.testing.assert_array_equal(np.asarray(out.ticks), [38, 5, 60, 1])
     np.testing.assert_array_equal(np.asarray(out.outcome), [REACHED, GOAL_SCORED, EXPIRED, REACHED])
     np.testing.assert_array_equal(np.asarray(out.success), [True, True, False, True])
-    np.testing.assert_array_equal(np.asarray(out.final.world), [[48, 10], [45, 50], [100, 3], [48, 10]])
+    np.testing.assert_array_equal(
+        np.asarray(out.final.world), [[48, 10], [45, 50], [100, 3], [48, 10]]
+    )
     # The tick limit is per env.
-    out = jax.jit(lambda s: jax.vmap(lambda st, n: repeat_primitive(GRID, GP, st, 3, n, stop, 48.0))(
-        s, jnp.array([5, 0, 7, 2])))(starts)
+    out = jax.jit(
+        lambda s: jax.vmap(lambda st, n: repeat_primitive(GRID, GP, st, 3, n, stop, 48.0))(
+            s, jnp.array([5, 0, 7, 2])
+        )
+    )(starts)
     np.testing.assert_array_equal(np.asarray(out.ticks), [5, 0, 7, 1])
 
 
@@ -110,7 +132,8 @@ def test_record_rollout_shapes_and_alive_mask():
     start = PAPER.state_at([0.0, -1.3], np.pi / 2, [0.5, 0.5], PP)
     back = PAPER.primitive_names.index("backward")
     final, obs, prims, alive = jax.jit(
-        lambda s: record_rollout(PAPER, PP, s, lambda o, t, k: back, 30))(start)
+        lambda s: record_rollout(PAPER, PP, s, lambda o, t, k: back, 30)
+    )(start)
     assert obs.x.shape == (30, 5) and obs.visible.shape == (30, 2) and prims.shape == (30,)
     alive = np.asarray(alive)
     k = int(alive.sum())
@@ -120,12 +143,16 @@ def test_record_rollout_shapes_and_alive_mask():
     s, step = start, jax.jit(PAPER.step)
     for _ in range(k):
         s = step(s, back, PP)
-    np.testing.assert_allclose(np.asarray(s.world.robot_xy), np.asarray(final.world.robot_xy), atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(s.world.robot_xy), np.asarray(final.world.robot_xy), atol=1e-6
+    )
     # Random primitives from the key, vmapped over envs.
     starts = PAPER.reset_batch(jax.random.PRNGKey(0), PP, 16)
     pick = lambda o, t, key: jax.random.randint(key, (), 0, PAPER.num_primitives)
     keys = jax.random.split(jax.random.PRNGKey(1), 16)
-    f, o, p, a = jax.jit(jax.vmap(lambda s, k: record_rollout(PAPER, PP, s, pick, 12, k)))(starts, keys)
+    f, o, p, a = jax.jit(jax.vmap(lambda s, k: record_rollout(PAPER, PP, s, pick, 12, k)))(
+        starts, keys
+    )
     assert o.x.shape == (16, 12, 5) and p.shape == (16, 12) and a.shape == (16, 12)
     assert len(np.unique(np.asarray(p))) > 4
     np.testing.assert_array_equal(np.asarray(f.t), np.asarray(a).sum(1))

@@ -1,5 +1,6 @@
 """Sweeps: grids, the fault-tolerant store (a real SIGKILL mid-sweep, then a resume),
 failed configs, vmapped batches sharded over two host devices, and a real local Ray runtime."""
+
 import json
 import os
 import signal
@@ -32,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 # --- a small jittable experiment: configs are pytrees, run_batch is one vmap ---------------
+
 
 @pytree_dataclass
 class ToyConfig:
@@ -68,7 +70,9 @@ class Toy(Experiment):
         cfg = stack(configs)
         keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
         n = configs[0].n
-        vals = jax.vmap(lambda c, k: c.offset + c.scale * jnp.mean(jax.random.normal(k, (n,))))(cfg, keys)
+        vals = jax.vmap(lambda c, k: c.offset + c.scale * jnp.mean(jax.random.normal(k, (n,))))(
+            cfg, keys
+        )
         return [{"value": float(v), "n": n} for v in vals]
 
 
@@ -84,8 +88,14 @@ def worker_pids(out):
 
 
 def without_pid(out):
-    return {k: {**r, "metrics": r["metrics"] and {m: v for m, v in r["metrics"].items() if m != "worker_pid"}}
-            for k, r in by_key(out).items()}
+    return {
+        k: {
+            **r,
+            "metrics": r["metrics"]
+            and {m: v for m, v in r["metrics"].items() if m != "worker_pid"},
+        }
+        for k, r in by_key(out).items()
+    }
 
 
 def toy_grid(scales, seeds=(0, 1), **extra):
@@ -102,15 +112,26 @@ def by_key(out):
 
 # --- grids and overrides ----------------------------------------------------------------------
 
+
 def test_grid_expands_blocks_axes_and_seeds():
-    g = parse_grid({"seeds": 3, "base": {"trials": 100},
-                    "sweep": [{"method": "a", "x": [1, 2]}, {"method": "b", "y": {"z": [0.1, 0.2, 0.3]}}]})
+    g = parse_grid(
+        {
+            "seeds": 3,
+            "base": {"trials": 100},
+            "sweep": [{"method": "a", "x": [1, 2]}, {"method": "b", "y": {"z": [0.1, 0.2, 0.3]}}],
+        }
+    )
     assert g.seeds == [0, 1, 2] and len(g.points) == (2 + 3) * 3
     first = g.points[0]
     assert first.overrides == {"trials": 100, "method": "a", "x": 1} and first.swept == ("x",)
-    assert {p.overrides["y.z"] for p in g.points if p.block == 1} == {0.1, 0.2, 0.3}  # nested -> dotted
-    assert parse_grid({"seeds": [0, 1, 2, 3], "base": {"a": 1}, "smoke": {"b": 2}}, smoke=True).points[0].overrides \
-        == {"b": 2}
+    assert {p.overrides["y.z"] for p in g.points if p.block == 1} == {
+        0.1,
+        0.2,
+        0.3,
+    }  # nested -> dotted
+    assert parse_grid(
+        {"seeds": [0, 1, 2, 3], "base": {"a": 1}, "smoke": {"b": 2}}, smoke=True
+    ).points[0].overrides == {"b": 2}
     assert len(parse_grid({"seeds": [0, 1, 2, 3]}, smoke=True).points) == 2
     with pytest.raises(ParamError, match="unknown top-level"):
         parse_grid({"seed": [0]})
@@ -135,7 +156,11 @@ def test_apply_overrides_checks_names_and_types():
     from sensorseg_jax.methods.method1 import Method1Config
 
     cfg = apply_overrides(Method1Config(), {"coverage_threshold": 1, "max_stages": 3})
-    assert cfg.coverage_threshold == 1.0 and isinstance(cfg.coverage_threshold, float) and cfg.max_stages == 3
+    assert (
+        cfg.coverage_threshold == 1.0
+        and isinstance(cfg.coverage_threshold, float)
+        and cfg.max_stages == 3
+    )
     with pytest.raises(ParamError, match="no field 'coverage'"):
         apply_overrides(Method1Config(), {"coverage": 0.5})
     with pytest.raises(ParamError, match="expected int"):
@@ -143,6 +168,7 @@ def test_apply_overrides_checks_names_and_types():
 
 
 # --- runner and store ----------------------------------------------------------------------------
+
 
 def test_failed_configs_are_recorded_and_the_sweep_goes_on(tmp_path):
     exp = Toy()
@@ -185,13 +211,18 @@ def test_a_run_batch_may_fail_single_members(tmp_path):
     class PartlyBad(Toy):
         def run_batch(self, configs, seeds):
             out = super().run_batch(configs, seeds)
-            return [RuntimeError("capacity full") if c.scale > 2 else m for c, m in zip(configs, out)]
+            return [
+                RuntimeError("capacity full") if c.scale > 2 else m for c, m in zip(configs, out)
+            ]
 
     exp = PartlyBad()
     run_sweep(exp, toy_grid([1.0, 3.0]).points, tmp_path, progress=False)
     df = load_table(tmp_path)
     assert exp.calls == [4]  # no rerun: the batch itself did not raise
-    assert set(df[df.status == FAILED].scale) == {3.0} and df[df.status == FAILED].error.str.contains("capacity").all()
+    assert (
+        set(df[df.status == FAILED].scale) == {3.0}
+        and df[df.status == FAILED].error.str.contains("capacity").all()
+    )
 
 
 # --- a real SIGKILL in the middle of a real Table 1 sweep, then a resume -------------------------
@@ -216,13 +247,31 @@ method = "proposed"
 
 
 def _sweep_cmd(grid, out, cache):
-    return [sys.executable, "-m", "experiments.sweep", "--grid", str(grid), "--smoke", "--out", str(out),
-            "--no-progress", "--jax-cache", str(cache)]
+    return [
+        sys.executable,
+        "-m",
+        "experiments.sweep",
+        "--grid",
+        str(grid),
+        "--smoke",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--jax-cache",
+        str(cache),
+    ]
 
 
 def _ok_records(out):
-    return [p for p in (out / "records").glob("[!.]*.json") if json.loads(p.read_text())["status"] == OK] \
-        if (out / "records").exists() else []
+    return (
+        [
+            p
+            for p in (out / "records").glob("[!.]*.json")
+            if json.loads(p.read_text())["status"] == OK
+        ]
+        if (out / "records").exists()
+        else []
+    )
 
 
 @pytest.mark.slow
@@ -232,13 +281,25 @@ def test_killed_sweep_resumes_to_the_uninterrupted_records(tmp_path):
     cache = tmp_path / "xla_cache"
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     ref, cut = tmp_path / "ref", tmp_path / "cut"
-    subprocess.run(_sweep_cmd(grid, ref, cache), cwd=ROOT, env=env, check=True, capture_output=True, timeout=300)
+    subprocess.run(
+        _sweep_cmd(grid, ref, cache),
+        cwd=ROOT,
+        env=env,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     expected = by_key(ref)
     assert len(expected) == 6  # 3 thresholds x 2 seeds
     assert all(r["status"] == OK for r in expected.values())
 
-    proc = subprocess.Popen(_sweep_cmd(grid, cut, cache), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        _sweep_cmd(grid, cut, cache),
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.monotonic() + 240
     while not _ok_records(cut) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
@@ -249,9 +310,18 @@ def test_killed_sweep_resumes_to_the_uninterrupted_records(tmp_path):
     assert 0 < done < 6, f"the kill did not land part-way ({done} of 6 records)"
     assert not (cut / "results.json").exists()
 
-    resumed = subprocess.run(_sweep_cmd(grid, cut, cache), cwd=ROOT, env=env, check=True, capture_output=True,
-                             text=True, timeout=300)
-    assert f"{6 - done} run, 0 failed, {done} already recorded" in resumed.stdout, resumed.stdout[-500:]
+    resumed = subprocess.run(
+        _sweep_cmd(grid, cut, cache),
+        cwd=ROOT,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert f"{6 - done} run, 0 failed, {done} already recorded" in resumed.stdout, resumed.stdout[
+        -500:
+    ]
     files = sorted(p.name for p in (cut / "records").glob("[!.]*.json"))
     assert len(files) == len(set(files)) == 6
     got = by_key(cut)
@@ -290,9 +360,19 @@ SHARD_SCRIPT = textwrap.dedent("""
 
 
 def test_batches_shard_over_two_host_devices():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    res = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
-                         timeout=240)
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+        "JAX_PLATFORMS": "cpu",
+    }
+    res = subprocess.run(
+        [sys.executable, "-c", SHARD_SCRIPT],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out["devices"] == 2 and out["input_devices"] == 2 and out["output_devices"] == 2
@@ -304,26 +384,38 @@ def test_batches_shard_over_two_host_devices():
 
 # --- a real local Ray runtime -------------------------------------------------------------------
 
+
 def test_ray_backend_matches_local(tmp_path):
     ray = pytest.importorskip("ray", reason="ray not installed (pip install -e '.[cluster]')")
     grid = toy_grid([1.0, -2.0, 0.5], seeds=(0, 1, 2))
     run_sweep(PidToy(), grid.points, tmp_path / "local", progress=False, batch_size=2)
     # Workers import this module (Toy, ToyConfig) by name, as they would any experiment's.
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}})
+    ray.init(
+        num_cpus=1,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={
+            "env_vars": {
+                "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+            }
+        },
+    )
     try:
-        counts = run_sweep(PidToy(), grid.points, tmp_path / "ray", backend="ray", progress=False, batch_size=2)
+        counts = run_sweep(
+            PidToy(), grid.points, tmp_path / "ray", backend="ray", progress=False, batch_size=2
+        )
         pids = {r["meta"]["pid"] for r in ResultStore(tmp_path / "ray").records()}
     finally:
         ray.shutdown()
     assert counts["ok"] == 6 and counts["failed"] == 3 and counts["lost"] == 0
     assert without_pid(tmp_path / "ray") == without_pid(tmp_path / "local")
     assert pids == {os.getpid()}  # records are written by the driver, one per key
-    ran = worker_pids(tmp_path / "ray")   # ... and the batches ran in Ray's worker processes
+    ran = worker_pids(tmp_path / "ray")  # ... and the batches ran in Ray's worker processes
     assert ran and os.getpid() not in ran, ran
 
 
 # --- local worker processes (one core, one XLA thread each) -------------------------------------
+
 
 def test_local_workers_match_in_process(tmp_path, monkeypatch):
     from sensorseg_jax._xla import worker_count
@@ -332,11 +424,13 @@ def test_local_workers_match_in_process(tmp_path, monkeypatch):
     run_sweep(PidToy(), grid.points, tmp_path / "one", progress=False, batch_size=2)
     # Spawned workers import this module (Toy, ToyConfig) by name.
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    counts = run_sweep(PidToy(), grid.points, tmp_path / "two", progress=False, batch_size=2, workers=2)
+    counts = run_sweep(
+        PidToy(), grid.points, tmp_path / "two", progress=False, batch_size=2, workers=2
+    )
     assert counts["ok"] == 6 and counts["failed"] == 3 and counts["lost"] == 0
     assert without_pid(tmp_path / "two") == without_pid(tmp_path / "one")
     assert worker_pids(tmp_path / "one") == {os.getpid()}
     assert {r["meta"]["pid"] for r in ResultStore(tmp_path / "two").records()} == {os.getpid()}
-    ran = worker_pids(tmp_path / "two")   # the batches ran in the pool's processes, not this one
+    ran = worker_pids(tmp_path / "two")  # the batches ran in the pool's processes, not this one
     assert ran and os.getpid() not in ran, ran
     assert worker_count(1, 5) == 1 and worker_count(4, 2) == 2 and worker_count(0, 100) >= 1

@@ -1,4 +1,5 @@
 """Table 1 end to end on a smoke budget: schema, identical starts, resume."""
+
 import dataclasses
 import json
 from types import SimpleNamespace
@@ -20,17 +21,28 @@ from sensorseg_jax.sensing.obs import Obs
 def grid_state_counts():
     """Distinct hand-designed states over one observation in the middle of every cell of thirds
     (ball and goal seen), and with each object also lost to either side."""
-    mids = [np.array([lo + (k + 0.5) * (hi - lo) / 3 for k in range(3)]) for lo, hi in FEATURE_RANGES]
+    mids = [
+        np.array([lo + (k + 0.5) * (hi - lo) / 3 for k in range(3)]) for lo, hi in FEATURE_RANGES
+    ]
     x = np.stack(np.meshgrid(*mids, indexing="ij"), -1).reshape(-1, 5).astype(np.float32)
     th = G.GridThresholds.thirds()
     state = jax.vmap(lambda x, vis, side: G.grid_state(th, Obs(x=x, visible=vis, side=side)))
-    seen = np.asarray(state(jnp.asarray(x), jnp.ones((len(x), 2), bool), jnp.ones((len(x), 2), jnp.int32)))
+    seen = np.asarray(
+        state(jnp.asarray(x), jnp.ones((len(x), 2), bool), jnp.ones((len(x), 2), jnp.int32))
+    )
     every = set(seen.tolist())
     for vis in ([True, False], [False, True], [False, False]):
         for side in ([-1, -1], [-1, 1], [1, -1], [1, 1]):
             n = len(x)
-            every |= set(np.asarray(state(jnp.asarray(x), jnp.tile(jnp.array(vis), (n, 1)),
-                                          jnp.tile(jnp.array(side, jnp.int32), (n, 1)))).tolist())
+            every |= set(
+                np.asarray(
+                    state(
+                        jnp.asarray(x),
+                        jnp.tile(jnp.array(vis), (n, 1)),
+                        jnp.tile(jnp.array(side, jnp.int32), (n, 1)),
+                    )
+                ).tolist()
+            )
     return len(set(seen.tolist())), len(every)
 
 
@@ -43,9 +55,17 @@ def smoke_run(tmp_path_factory):
 
 def test_results_schema(smoke_run):
     out, res = smoke_run
-    assert [r["method"] for r in res["rows"]] == ["previous_work", "proposed", "fixed_length"]
+    assert [r["method"] for r in res["rows"]] == list(table1.METHODS)
+    assert list(table1.METHODS[:3]) == ["previous_work", "proposed", "fixed_length"]
     for row in res["rows"]:
-        for key in ("num_states", "search_ticks", "success_rate", "success_ci95", "trials", "wall_seconds"):
+        for key in (
+            "num_states",
+            "search_ticks",
+            "success_rate",
+            "success_ci95",
+            "trials",
+            "wall_seconds",
+        ):
             assert key in row, (row["method"], key)
         lo, hi = row["success_ci95"]
         assert 0 <= lo <= row["success_rate"] <= hi <= 1
@@ -56,6 +76,17 @@ def test_results_schema(smoke_run):
     assert res["rows"][0]["num_states_with_lost"] == with_lost == G.NUM_STATES
     proposed = res["rows"][1]
     assert proposed["num_states"] == sum(proposed["construction"]["states_per_stage"]) > 0
+    # A searched row keeps the states of the row it searches (same construction, same key) and
+    # counts the construction and the search (caught: the plus row built with its own key).
+    rows = {r["method"]: r for r in res["rows"]}
+    for plus, base in table1.SEARCHED.items():
+        assert rows[plus]["num_states"] == rows[base]["num_states"]
+        assert rows[plus]["construction_ticks"] == rows[base]["search_ticks"]
+        assert (
+            rows[plus]["search_ticks"]
+            == rows[base]["search_ticks"] + rows[plus]["action_search"]["search_ticks"]
+        )
+        assert rows[plus]["construction"]["states"] == rows[base]["construction"]["states"]
     assert set(res["paper"]) == {"previous_work", "proposed", "fixed_length"}
     assert res["paper"]["proposed"]["success_rate"] == pytest.approx(0.833)
     for key in ("config", "seed", "total_wall_seconds", "versions", "device"):
@@ -101,7 +132,9 @@ def test_another_seed_or_config_is_another_run(tmp_path, monkeypatch):
     rows = table1.run_rows(cfg, 4, tmp_path, progress=False, workers=1)
     assert calls == [(4, m) for m in table1.METHODS] and all(r["seed_used"] == 4 for r in rows)
     calls.clear()
-    table1.run_rows(dataclasses.replace(cfg, eval_epsilon=0.1), 4, tmp_path, progress=False, workers=1)
+    table1.run_rows(
+        dataclasses.replace(cfg, eval_epsilon=0.1), 4, tmp_path, progress=False, workers=1
+    )
     assert calls == [(4, m) for m in table1.METHODS]
 
 
@@ -119,8 +152,11 @@ def stubbed_rows(monkeypatch):
     monkeypatch.setattr(table1.ev, "make_starts", lambda scene, params, n, seed: jnp.zeros((n, 1)))
     monkeypatch.setattr(table1.M, "build", lambda *a, **k: built)
     monkeypatch.setattr(table1.M, "summary", lambda *a, **k: {"num_states": 1, "search_ticks": 1})
-    monkeypatch.setattr(table1.QL, "train", lambda scene, params, cls, n, policy_of, *a, **k:
-                        (jnp.zeros((n, 8)), {"search_ticks": 1}))
+    monkeypatch.setattr(
+        table1.QL,
+        "train",
+        lambda scene, params, cls, n, policy_of, *a, **k: (jnp.zeros((n, 8)), {"search_ticks": 1}),
+    )
     return seen
 
 
@@ -128,7 +164,7 @@ def test_eval_epsilon_reaches_every_rows_evaluation(stubbed_rows):
     """Table1Config.eval_epsilon is the policy every row is scored with."""
     for eps in (0.0, 0.25):
         cfg = dataclasses.replace(table1.Table1Config.smoke(trials=4), eval_epsilon=eps)
-        for method in ("previous_work", "proposed", "fixed_length"):   # the paper's rows
+        for method in ("previous_work", "proposed", "fixed_length"):  # the paper's rows
             stubbed_rows.clear()
             table1._row_compute(cfg, 0, method)
             (policy,) = stubbed_rows
@@ -147,7 +183,9 @@ def test_the_baseline_row_counts_the_grids_states(stubbed_rows):
 def test_rows_in_worker_processes_match_rows_in_this_process(smoke_run, tmp_path):
     """--workers only moves rows between processes (one XLA thread each): same numbers."""
     _, res = smoke_run
-    table1.main(["--smoke", "--out", str(tmp_path), "--no-progress", "--seed", "3", "--workers", "1"])
+    table1.main(
+        ["--smoke", "--out", str(tmp_path), "--no-progress", "--seed", "3", "--workers", "1"]
+    )
     alone = json.loads((tmp_path / "results.json").read_text())
     assert res["workers"] > 1 or worker_count(0, 3) == 1
     for a, b in zip(res["rows"], alone["rows"]):

@@ -7,6 +7,7 @@ once if it is already imported, else right after it is, so that
 `brax.envs.get_environment("sensorseg_soccer")` works in either import order. The
 registered factory imports the env module (and builds the MJX scene) only when called.
 """
+
 from __future__ import annotations
 
 import importlib.abc
@@ -42,7 +43,7 @@ class _AfterBraxEnvs(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
         if name != "brax.envs":
             return None
-        sys.meta_path.remove(self)   # one shot; also keeps the lookup below from recursing
+        sys.meta_path.remove(self)  # one shot; also keeps the lookup below from recursing
         spec = importlib.util.find_spec(name)
         loader = getattr(spec, "loader", None)
         if loader is not None and hasattr(loader, "exec_module"):
@@ -71,4 +72,12 @@ def __getattr__(name):
     raise AttributeError(name)
 
 
-__all__ = ["ENV_NAME", "PAPER_ENV_NAME", "make_env", "make_paper_env", "register", "install_brax_registration", "SensorsegSoccer"]
+__all__ = [
+    "ENV_NAME",
+    "PAPER_ENV_NAME",
+    "make_env",
+    "make_paper_env",
+    "register",
+    "install_brax_registration",
+    "SensorsegSoccer",
+]

@@ -12,6 +12,7 @@ A thin wrapper, not a second simulator: `pipeline_state` is the scene's `SceneSt
 - reward: +1 on a goal, -1 when the ball or the robot leaves the field, else 0;
   done when the scene's trial ends (goal, out, or its own time-out).
 """
+
 from __future__ import annotations
 
 import jax
@@ -27,15 +28,22 @@ ACTION_MODES = ("primitives", "wheels")
 
 def obs_vector(obs: Obs, feature_ranges) -> jnp.ndarray:
     scale = jnp.array([max(abs(lo), abs(hi)) for lo, hi in feature_ranges], jnp.float32)
-    return jnp.concatenate([obs.x / scale, obs.visible.astype(jnp.float32),
-                            obs.side.astype(jnp.float32)])
+    return jnp.concatenate(
+        [obs.x / scale, obs.visible.astype(jnp.float32), obs.side.astype(jnp.float32)]
+    )
 
 
 class SensorsegSoccer(Env):
     """The MJX soccer scene behind brax's `Env` interface (see the module docstring)."""
 
-    def __init__(self, action_mode: str = "primitives", standin: bool = False, params=None,
-                 observed_starts: bool = True, scene: MjxScene | None = None):
+    def __init__(
+        self,
+        action_mode: str = "primitives",
+        standin: bool = False,
+        params=None,
+        observed_starts: bool = True,
+        scene: MjxScene | None = None,
+    ):
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode={action_mode!r}; choose one of {ACTION_MODES}")
         self.scene = scene or MjxScene(params=params, standin=standin)
@@ -47,9 +55,14 @@ class SensorsegSoccer(Env):
     def reset(self, rng: jax.Array) -> State:
         s = self.scene.reset(rng, self.params, self.observed_starts)
         zero = jnp.float32(0.0)
-        return State(pipeline_state=s, obs=obs_vector(s.obs, self.scene.feature_ranges),
-                     reward=zero, done=zero, metrics={"goal": zero, "out": zero},
-                     info={"event": s.event, "ticks": s.t})
+        return State(
+            pipeline_state=s,
+            obs=obs_vector(s.obs, self.scene.feature_ranges),
+            reward=zero,
+            done=zero,
+            metrics={"goal": zero, "out": zero},
+            info={"event": s.event, "ticks": s.t},
+        )
 
     def step(self, state: State, action: jax.Array) -> State:
         s0 = state.pipeline_state
@@ -62,10 +75,14 @@ class SensorsegSoccer(Env):
         goal = ended & (s.event == GOAL)
         out = ended & ((s.event == BALL_OUT) | (s.event == ROBOT_OUT))
         reward = goal.astype(jnp.float32) - out.astype(jnp.float32)
-        return state.replace(pipeline_state=s, obs=obs_vector(s.obs, self.scene.feature_ranges),
-                             reward=reward, done=(s.event != RUNNING).astype(jnp.float32),
-                             metrics={"goal": goal.astype(jnp.float32), "out": out.astype(jnp.float32)},
-                             info={**state.info, "event": s.event, "ticks": s.t})
+        return state.replace(
+            pipeline_state=s,
+            obs=obs_vector(s.obs, self.scene.feature_ranges),
+            reward=reward,
+            done=(s.event != RUNNING).astype(jnp.float32),
+            metrics={"goal": goal.astype(jnp.float32), "out": out.astype(jnp.float32)},
+            info={**state.info, "event": s.event, "ticks": s.t},
+        )
 
     @property
     def observation_size(self) -> int:

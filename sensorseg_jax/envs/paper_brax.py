@@ -17,6 +17,7 @@ Same layout as `envs.brax_soccer` (whose MJX scene is slow to import and to step
   shaping from the true world state, for training only); done when the scene's trial
   ends (goal, out, or its own time-out).
 """
+
 from __future__ import annotations
 
 from typing import Any, Callable
@@ -33,8 +34,14 @@ from sensorseg_jax.sensing.obs import Obs
 
 def scaled_obs(obs: Obs, scale) -> jnp.ndarray:
     """The network input: features / scale, visibility flags, lost sides."""
-    return jnp.concatenate([obs.x / jnp.asarray(scale, jnp.float32), obs.visible.astype(jnp.float32),
-                            obs.side.astype(jnp.float32)], axis=-1)
+    return jnp.concatenate(
+        [
+            obs.x / jnp.asarray(scale, jnp.float32),
+            obs.visible.astype(jnp.float32),
+            obs.side.astype(jnp.float32),
+        ],
+        axis=-1,
+    )
 
 
 def step_outcome(before, after, goal_reward: float, out_reward: float):
@@ -51,7 +58,7 @@ def brax_training_compat() -> None:
     """Let brax 0.14.2's trainers run on jax >= 0.10, which removed the public
     `jax.device_put_replicated` they call: expose jax's own (still shipped) function."""
     try:
-        jax.device_put_replicated
+        jax.device_put_replicated  # noqa: B018 (the attribute lookup is the test)
     except AttributeError:
         from jax._src.api import device_put_replicated
 
@@ -61,8 +68,15 @@ def brax_training_compat() -> None:
 class PaperBraxEnv(Env):
     """A `Scene` behind brax's `Env` interface (see the module docstring)."""
 
-    def __init__(self, scene: Scene | None = None, params=None, observed_starts: bool = True,
-                 goal_reward: float = 1.0, out_reward: float = 0.0, progress_reward: float = 0.0):
+    def __init__(
+        self,
+        scene: Scene | None = None,
+        params=None,
+        observed_starts: bool = True,
+        goal_reward: float = 1.0,
+        out_reward: float = 0.0,
+        progress_reward: float = 0.0,
+    ):
         if scene is None:
             from sensorseg_jax.scenes.paper import PaperScene
 
@@ -73,10 +87,14 @@ class PaperBraxEnv(Env):
         self.goal_reward, self.out_reward = float(goal_reward), float(out_reward)
         self.progress_reward = float(progress_reward)
         if self.progress_reward and scene.name != "paper":
-            raise ValueError(f"progress_reward={progress_reward} needs the paper scene's ball_xy; scene is {scene.name!r}")
+            raise ValueError(
+                f"progress_reward={progress_reward} needs the paper scene's ball_xy; scene is {scene.name!r}"
+            )
         self.scale = np.asarray(scene.feature_scale, np.float32)
         if self.scale.shape != (scene.obs_dim,) or np.any(self.scale <= 0):
-            raise ValueError(f"scene.feature_scale={self.scale} must be {scene.obs_dim} positive widths")
+            raise ValueError(
+                f"scene.feature_scale={self.scale} must be {scene.obs_dim} positive widths"
+            )
 
     def observe(self, obs: Obs) -> jnp.ndarray:
         return scaled_obs(obs, self.scale)
@@ -85,8 +103,14 @@ class PaperBraxEnv(Env):
     def reset(self, rng: jax.Array) -> State:
         s = self.scene.reset(rng, self.params, self.observed_starts)
         zero = jnp.float32(0.0)
-        return State(pipeline_state=s, obs=self.observe(s.obs), reward=zero, done=zero,
-                     metrics={"goal": zero, "out": zero}, info={"event": s.event, "ticks": s.t})
+        return State(
+            pipeline_state=s,
+            obs=self.observe(s.obs),
+            reward=zero,
+            done=zero,
+            metrics={"goal": zero, "out": zero},
+            info={"event": s.event, "ticks": s.t},
+        )
 
     def step(self, state: State, action: jax.Array) -> State:
         s0 = state.pipeline_state
@@ -94,10 +118,18 @@ class PaperBraxEnv(Env):
         reward, done, metrics = step_outcome(s0, s, self.goal_reward, self.out_reward)
         if self.progress_reward:
             goal_xy = jnp.array([0.0, 0.5 * self.params.field_size])
-            closer = (jnp.linalg.norm(s0.world.ball_xy - goal_xy) - jnp.linalg.norm(s.world.ball_xy - goal_xy))
+            closer = jnp.linalg.norm(s0.world.ball_xy - goal_xy) - jnp.linalg.norm(
+                s.world.ball_xy - goal_xy
+            )
             reward = reward + jnp.where(s0.event == RUNNING, self.progress_reward * closer, 0.0)
-        return state.replace(pipeline_state=s, obs=self.observe(s.obs), reward=reward, done=done,
-                             metrics=metrics, info={**state.info, "event": s.event, "ticks": s.t})
+        return state.replace(
+            pipeline_state=s,
+            obs=self.observe(s.obs),
+            reward=reward,
+            done=done,
+            metrics=metrics,
+            info={**state.info, "event": s.event, "ticks": s.t},
+        )
 
     @property
     def observation_size(self) -> int:
@@ -125,7 +157,7 @@ class BraxPolicy:
     and held in between, as brax's `EpisodeWrapper(action_repeat)` did in training.
     """
 
-    params: Any                                 # (normalizer, policy) from ppo.train
+    params: Any  # (normalizer, policy) from ppo.train
     make_policy: Callable = static()
     encode: Callable = static()
     num_primitives: int = static()
@@ -133,14 +165,21 @@ class BraxPolicy:
     deterministic: bool = static(default=True)
 
     def init(self, obs):
-        return (jnp.int32(0), jnp.int32(0))     # (held primitive, ticks left to hold it)
+        return (jnp.int32(0), jnp.int32(0))  # (held primitive, ticks left to hold it)
 
     def act(self, carry, obs, key):
         held, left = carry
-        action, _ = self.make_policy(self.params, deterministic=self.deterministic)(self.encode(obs), key)
+        action, _ = self.make_policy(self.params, deterministic=self.deterministic)(
+            self.encode(obs), key
+        )
         fresh = left == 0
-        primitive = jnp.where(fresh, jnp.argmax(action[: self.num_primitives]), held).astype(jnp.int32)
-        return primitive, (primitive, jnp.where(fresh, self.action_repeat - 1, left - 1).astype(jnp.int32))
+        primitive = jnp.where(fresh, jnp.argmax(action[: self.num_primitives]), held).astype(
+            jnp.int32
+        )
+        return primitive, (
+            primitive,
+            jnp.where(fresh, self.action_repeat - 1, left - 1).astype(jnp.int32),
+        )
 
 
 __all__ = ["PaperBraxEnv", "BraxPolicy", "brax_training_compat", "scaled_obs", "step_outcome"]

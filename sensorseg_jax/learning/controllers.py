@@ -29,9 +29,9 @@ the goal, the goal line at y = field_size / 2):
            large heading errors and arcing for small ones; at the point, turn on the spot
            to face along the line.
 """
+
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from sensorseg_jax.learning.policy import Policy
@@ -39,7 +39,16 @@ from sensorseg_jax.params import ParamError
 from sensorseg_jax.pytree import pytree_dataclass, static
 from sensorseg_jax.sensing.obs import Obs
 
-PRIMITIVES = ("forward", "backward", "fwd_left", "fwd_right", "back_left", "back_right", "spin_left", "spin_right")
+PRIMITIVES = (
+    "forward",
+    "backward",
+    "fwd_left",
+    "fwd_right",
+    "back_left",
+    "back_right",
+    "spin_left",
+    "spin_right",
+)
 FORWARD, BACKWARD, FWD_LEFT, FWD_RIGHT, BACK_LEFT, BACK_RIGHT, SPIN_LEFT, SPIN_RIGHT = range(8)
 
 
@@ -47,28 +56,32 @@ def check_primitives(scene):
     """The controllers emit the indices of the paper's pws8 set (extra primitives after it are fine)."""
     names = tuple(scene.primitive_names)[:8]
     if names != PRIMITIVES:
-        raise ParamError(f"scene {scene.name!r} has primitives {tuple(scene.primitive_names)}; "
-                         f"the soccer controllers need {PRIMITIVES} first")
+        raise ParamError(
+            f"scene {scene.name!r} has primitives {tuple(scene.primitive_names)}; "
+            f"the soccer controllers need {PRIMITIVES} first"
+        )
 
 
 @pytree_dataclass
 class LawConfig:
     """Distances (m) and angles (rad) of the decision law; see the module docstring."""
 
-    behind: float = 0.36          # robot centre to ball centre when lined up to push
-    margin: float = 0.12          # the behind / detour points stay this far inside the field
-    aim_inset: float = 0.15       # the aim stays this far inside the posts
-    detour: float = 0.45          # detour point: this far beside the ball ...
-    detour_back: float = 0.1      # ... and this far behind it (along the line)
-    clearance: float = 0.29       # a straight path passing the ball closer than this takes the detour
-    arrive: float = 0.08          # at the behind point within this distance
-    push_line: float = 0.07       # enter push: off the line by less than this ...
-    push_angle: float = 0.3       # ... and heading within this of the line
-    hold_line: float = 0.15       # stay in push: looser tolerances
+    behind: float = 0.36  # robot centre to ball centre when lined up to push
+    margin: float = 0.12  # the behind / detour points stay this far inside the field
+    aim_inset: float = 0.15  # the aim stays this far inside the posts
+    detour: float = 0.45  # detour point: this far beside the ball ...
+    detour_back: float = 0.1  # ... and this far behind it (along the line)
+    clearance: float = 0.29  # a straight path passing the ball closer than this takes the detour
+    arrive: float = 0.08  # at the behind point within this distance
+    push_line: float = 0.07  # enter push: off the line by less than this ...
+    push_angle: float = 0.3  # ... and heading within this of the line
+    hold_line: float = 0.15  # stay in push: looser tolerances
     hold_angle: float = 0.6
-    spin_above: float = 0.5       # heading error above which the robot turns on the spot
-    arc_above: float = 0.12       # ... above which it arcs (fwd_left / fwd_right)
-    face_within: float = 0.15     # at the behind point: turn on the spot until facing the line within this
+    spin_above: float = 0.5  # heading error above which the robot turns on the spot
+    arc_above: float = 0.12  # ... above which it arcs (fwd_left / fwd_right)
+    face_within: float = (
+        0.15  # at the behind point: turn on the spot until facing the line within this
+    )
 
 
 def _unit(v):
@@ -77,16 +90,19 @@ def _unit(v):
 
 def _heading_step(err, cfg: LawConfig):
     """Primitive that drives forward towards a point at bearing `err` (rad, left positive)."""
-    return jnp.where(jnp.abs(err) > cfg.spin_above, jnp.where(err > 0, SPIN_LEFT, SPIN_RIGHT),
-                     jnp.where(jnp.abs(err) > cfg.arc_above, jnp.where(err > 0, FWD_LEFT, FWD_RIGHT), FORWARD))
+    return jnp.where(
+        jnp.abs(err) > cfg.spin_above,
+        jnp.where(err > 0, SPIN_LEFT, SPIN_RIGHT),
+        jnp.where(jnp.abs(err) > cfg.arc_above, jnp.where(err > 0, FWD_LEFT, FWD_RIGHT), FORWARD),
+    )
 
 
 def soccer_law(ball, post_l, post_r, pushing, params, cfg: LawConfig):
     """(primitive i32, pushing bool) from the egocentric picture (robot frame, metres)."""
     half = 0.5 * params.field_size
     centre = 0.5 * (post_l + post_r)
-    ex = _unit(post_r - post_l)                      # field +x in the robot frame
-    ey = jnp.stack([-ex[1], ex[0]])                  # field +y (towards the goal)
+    ex = _unit(post_r - post_l)  # field +x in the robot frame
+    ey = jnp.stack([-ex[1], ex[0]])  # field +y (towards the goal)
 
     def to_field(p):
         d = p - centre
@@ -103,33 +119,41 @@ def soccer_law(ball, post_l, post_r, pushing, params, cfg: LawConfig):
     inner = jnp.maximum(0.5 * params.goal_width - cfg.aim_inset, 0.0)
     aim_f = jnp.stack([jnp.clip(ball_f[0], -inner, inner), jnp.float32(half)])
     u_f = _unit(aim_f - ball_f)
-    u = u_f[0] * ex + u_f[1] * ey                    # ball -> aim, robot frame
+    u = u_f[0] * ex + u_f[1] * ey  # ball -> aim, robot frame
     behind = from_field(clamp(ball_f - cfg.behind * u_f))
 
     # Where the robot is against the line through the ball along u.
-    line_off = jnp.abs(ball[0] * u[1] - ball[1] * u[0])   # distance of the robot from the line
-    behind_ball = ball @ u > 0                            # the ball lies ahead of the robot along u
-    facing = jnp.arctan2(u[1], u[0])                      # heading error to the line's direction
+    line_off = jnp.abs(ball[0] * u[1] - ball[1] * u[0])  # distance of the robot from the line
+    behind_ball = ball @ u > 0  # the ball lies ahead of the robot along u
+    facing = jnp.arctan2(u[1], u[0])  # heading error to the line's direction
     in_front = (ball[0] > 0) & (jnp.abs(ball[1]) < 0.5 * params.robot_width)
     enter = behind_ball & (line_off < cfg.push_line) & (jnp.abs(facing) < cfg.push_angle)
-    hold = pushing & behind_ball & in_front & (line_off < cfg.hold_line) & (jnp.abs(facing) < cfg.hold_angle)
+    hold = (
+        pushing
+        & behind_ball
+        & in_front
+        & (line_off < cfg.hold_line)
+        & (jnp.abs(facing) < cfg.hold_angle)
+    )
     push = enter | hold
     beyond = ball + 0.25 * u
     push_prim = _heading_step(jnp.arctan2(beyond[1], beyond[0]), cfg)
 
     # Approach: straight to the behind point, or round the ball by a detour point.
     seg = jnp.clip((ball @ behind) / jnp.maximum(behind @ behind, 1e-6), 0.0, 1.0)
-    ahead_of_ball = -(ball @ u) > -cfg.behind + cfg.arrive      # not yet behind the ball along u
+    ahead_of_ball = -(ball @ u) > -cfg.behind + cfg.arrive  # not yet behind the ball along u
     # (a behind point clamped close to the ball does not block its own path)
     clear = jnp.minimum(cfg.clearance, 0.9 * jnp.linalg.norm(behind - ball))
     blocked = ahead_of_ball & (jnp.linalg.norm(ball - seg * behind) < clear)
     n = jnp.stack([-u[1], u[0]])
-    side = jnp.where((-ball) @ n >= 0, 1.0, -1.0)         # the robot's side of the line
+    side = jnp.where((-ball) @ n >= 0, 1.0, -1.0)  # the robot's side of the line
     detour = from_field(clamp(to_field(ball + side * cfg.detour * n - cfg.detour_back * u)))
     target = jnp.where(blocked, detour, behind)
     dist = jnp.linalg.norm(target)
     arrived = ~blocked & (dist < cfg.arrive)
-    face_prim = jnp.where(jnp.abs(facing) > cfg.face_within, jnp.where(facing > 0, SPIN_LEFT, SPIN_RIGHT), FORWARD)
+    face_prim = jnp.where(
+        jnp.abs(facing) > cfg.face_within, jnp.where(facing > 0, SPIN_LEFT, SPIN_RIGHT), FORWARD
+    )
     go_prim = _heading_step(jnp.arctan2(target[1], target[0]), cfg)
     prim = jnp.where(push, push_prim, jnp.where(arrived, face_prim, go_prim))
     return prim.astype(jnp.int32), push
@@ -146,8 +170,10 @@ def true_picture(world, params):
     """(ball, left post, right post) in the robot frame from a world with robot_xy / theta / ball_xy."""
     for name in ("robot_xy", "theta", "ball_xy"):
         if not hasattr(world, name):
-            raise ParamError(f"the oracle needs a world with robot_xy, theta and ball_xy (the paper scene's); "
-                             f"{type(world).__name__} has no {name!r}")
+            raise ParamError(
+                f"the oracle needs a world with robot_xy, theta and ball_xy (the paper scene's); "
+                f"{type(world).__name__} has no {name!r}"
+            )
     half = 0.5 * params.field_size
     posts = jnp.array([[-0.5, 0.0], [0.5, 0.0]]) * params.goal_width + jnp.array([0.0, half])
     ball = to_robot_frame(world.robot_xy, world.theta, world.ball_xy)
@@ -178,13 +204,13 @@ class OracleController(Policy):
 class Belief:
     """The observation controller's memory (per env): 11 floats, 3 flags."""
 
-    ball: jnp.ndarray       # f32[2] ball estimate, robot frame
-    ball_ok: jnp.ndarray    # bool: the estimate is trusted (seen, or carried since a sighting)
-    post_l: jnp.ndarray     # f32[2] goal posts, robot frame
-    post_r: jnp.ndarray     # f32[2]
-    wheels: jnp.ndarray     # f32[2] its model of the actual wheel speeds (the motor lag)
-    motion: jnp.ndarray     # f32[3] (dx, dy, dtheta) of the last tick, in the frame before it
-    pushing: jnp.ndarray    # bool: the law's push phase
+    ball: jnp.ndarray  # f32[2] ball estimate, robot frame
+    ball_ok: jnp.ndarray  # bool: the estimate is trusted (seen, or carried since a sighting)
+    post_l: jnp.ndarray  # f32[2] goal posts, robot frame
+    post_r: jnp.ndarray  # f32[2]
+    wheels: jnp.ndarray  # f32[2] its model of the actual wheel speeds (the motor lag)
+    motion: jnp.ndarray  # f32[3] (dx, dy, dtheta) of the last tick, in the frame before it
+    pushing: jnp.ndarray  # bool: the law's push phase
 
 
 def _move(p, motion):
@@ -224,15 +250,18 @@ def depth_from_height(h, params):
     top / bottom rows; (depth, saturated): saturated when both are clipped (depth then an upper bound)."""
     cam = params.camera
     f, half_h = cam.focal_px, 0.5 * cam.image_height
-    up, down = params.goal_height - cam.height, cam.height      # post above / below the optical axis
-    z_top, z_bot = f * up / half_h, f * down / half_h            # nearer than this: clipped
+    up, down = params.goal_height - cam.height, cam.height  # post above / below the optical axis
+    z_top, z_bot = f * up / half_h, f * down / half_h  # nearer than this: clipped
     z_first = jnp.maximum(z_top, z_bot)
     unclipped = f * params.goal_height / jnp.maximum(h, 1e-3)
-    rest = jnp.where(z_top >= z_bot, down, up)                   # the part still unclipped
+    rest = jnp.where(z_top >= z_bot, down, up)  # the part still unclipped
     one_clipped = f * rest / jnp.maximum(h - half_h, 1e-3)
     saturated = h >= 2 * half_h - 1e-3
-    z = jnp.where(h <= f * params.goal_height / z_first, unclipped,
-                  jnp.where(saturated, jnp.minimum(z_top, z_bot), one_clipped))
+    z = jnp.where(
+        h <= f * params.goal_height / z_first,
+        unclipped,
+        jnp.where(saturated, jnp.minimum(z_top, z_bot), one_clipped),
+    )
     return z, saturated
 
 
@@ -258,13 +287,13 @@ def goal_from_obs(obs: Obs, params):
     z_l, sat_l = depth_from_height(x3 * (1 + 0.5 * x5), params)
     z_r, sat_r = depth_from_height(x3 * (1 - 0.5 * x5), params)
     point = lambda z, u: jnp.stack([z, -u * z / f])  # noqa: E731  (depth, image u) -> robot frame
-    inside = lambda u: jnp.abs(u) < half_w - 0.5     # noqa: E731
+    inside = lambda u: jnp.abs(u) < half_w - 0.5  # noqa: E731
     # Both posts: (X_r - X_l)^2 + dz^2 = width^2, X = u Z / f, u_l + u_r = 2 x4.
     dz = z_r - z_l
-    lat = jnp.sqrt(jnp.maximum(width ** 2 - dz ** 2, 0.0))
+    lat = jnp.sqrt(jnp.maximum(width**2 - dz**2, 0.0))
     spread = (lat - x4 * dz / f) / jnp.maximum((z_l + z_r) / (2 * f), 1e-6)
     ua_l, ua_r = x4 - 0.5 * spread, x4 + 0.5 * spread
-    both = inside(ua_l) & inside(ua_r) & (spread > 0) & (width ** 2 > dz ** 2)
+    both = inside(ua_l) & inside(ua_r) & (spread > 0) & (width**2 > dz**2)
     # One end at an image edge, the other a post.
     edge_l, post_r = point(z_l, -half_w), point(z_r, 2 * x4 + half_w)
     ok_l = inside(2 * x4 + half_w) & (jnp.linalg.norm(edge_l - post_r) < width * 1.001 + 1e-3)
@@ -275,8 +304,16 @@ def goal_from_obs(obs: Obs, params):
     # Both ends at the edges: the middle of the visible part of the line.
     a, b = point(z_l, -half_w), point(z_r, half_w)
     mid, along = 0.5 * (a + b), _unit(b - a)
-    pl = jnp.where(both, point(z_l, ua_l), jnp.where(ok_l, far_l, jnp.where(ok_r, post_l, mid - 0.5 * width * along)))
-    pr = jnp.where(both, point(z_r, ua_r), jnp.where(ok_l, post_r, jnp.where(ok_r, far_r, mid + 0.5 * width * along)))
+    pl = jnp.where(
+        both,
+        point(z_l, ua_l),
+        jnp.where(ok_l, far_l, jnp.where(ok_r, post_l, mid - 0.5 * width * along)),
+    )
+    pr = jnp.where(
+        both,
+        point(z_r, ua_r),
+        jnp.where(ok_l, post_r, jnp.where(ok_r, far_r, mid + 0.5 * width * along)),
+    )
     exact = (both | ok_l | ok_r) & ~sat_l & ~sat_r
     return pl, pr, exact
 
@@ -310,21 +347,32 @@ class ObservationController(Policy):
     params: object
     wheel_table: jnp.ndarray
     law: LawConfig = LawConfig()
-    delayed: bool = static(True)      # sightings are one tick old (params.image_delay_ticks == 1)
+    delayed: bool = static(True)  # sightings are one tick old (params.image_delay_ticks == 1)
     memory: bool = static(True)
 
     @staticmethod
     def for_scene(scene, params, law: LawConfig = LawConfig(), memory: bool = True):
         check_primitives(scene)
-        return ObservationController(params=params, wheel_table=jnp.asarray(scene.wheel_table), law=law,
-                                     delayed=bool(int(params.image_delay_ticks) > 0), memory=memory)
+        return ObservationController(
+            params=params,
+            wheel_table=jnp.asarray(scene.wheel_table),
+            law=law,
+            delayed=bool(int(params.image_delay_ticks) > 0),
+            memory=memory,
+        )
 
     def init(self, obs: Obs):
         zero2 = jnp.zeros(2, jnp.float32)
         pl, pr, _ = goal_from_obs(obs, self.params)
-        return Belief(ball=ball_from_obs(obs, self.params), ball_ok=obs.visible[0],
-                      post_l=jnp.where(obs.visible[1], pl, zero2), post_r=jnp.where(obs.visible[1], pr, zero2),
-                      wheels=zero2, motion=jnp.zeros(3, jnp.float32), pushing=jnp.bool_(False)), jnp.bool_(False)
+        return Belief(
+            ball=ball_from_obs(obs, self.params),
+            ball_ok=obs.visible[0],
+            post_l=jnp.where(obs.visible[1], pl, zero2),
+            post_r=jnp.where(obs.visible[1], pr, zero2),
+            wheels=zero2,
+            motion=jnp.zeros(3, jnp.float32),
+            pushing=jnp.bool_(False),
+        ), jnp.bool_(False)
 
     def act(self, carry, obs: Obs, key):
         if not self.memory:
@@ -348,8 +396,15 @@ class ObservationController(Policy):
         prim = jnp.where(ball_ok, law_prim, search).astype(jnp.int32)
         pushing = pushing & ball_ok
         motion, wheels = predict_motion(b.wheels, prim, p, self.wheel_table)
-        new = Belief(ball=_move(ball, motion), ball_ok=ball_ok, post_l=_move(post_l, motion),
-                     post_r=_move(post_r, motion), wheels=wheels, motion=motion, pushing=pushing)
+        new = Belief(
+            ball=_move(ball, motion),
+            ball_ok=ball_ok,
+            post_l=_move(post_l, motion),
+            post_r=_move(post_r, motion),
+            wheels=wheels,
+            motion=motion,
+            pushing=pushing,
+        )
         return prim, (new, goal_exact)
 
     def _act_memoryless(self, carry, obs: Obs):
@@ -358,7 +413,11 @@ class ObservationController(Policy):
         post_l, post_r, _ = goal_from_obs(obs, p)
         law_prim, _ = soccer_law(ball, post_l, post_r, jnp.bool_(False), p, self.law)
         turn = lambda side: jnp.where(side < 0, SPIN_LEFT, SPIN_RIGHT)  # noqa: E731
-        prim = jnp.where(~obs.visible[0], turn(obs.side[0]), jnp.where(~obs.visible[1], turn(obs.side[1]), law_prim))
+        prim = jnp.where(
+            ~obs.visible[0],
+            turn(obs.side[0]),
+            jnp.where(~obs.visible[1], turn(obs.side[1]), law_prim),
+        )
         return prim.astype(jnp.int32), carry
 
 
@@ -367,5 +426,15 @@ def oracle_for_scene(scene, params, law: LawConfig = LawConfig()) -> OracleContr
     return OracleController(params=params, law=law)
 
 
-__all__ = ["LawConfig", "soccer_law", "OracleController", "ObservationController", "Belief",
-           "oracle_for_scene", "predict_motion", "ball_from_obs", "goal_from_obs", "true_picture"]
+__all__ = [
+    "LawConfig",
+    "soccer_law",
+    "OracleController",
+    "ObservationController",
+    "Belief",
+    "oracle_for_scene",
+    "predict_motion",
+    "ball_from_obs",
+    "goal_from_obs",
+    "true_picture",
+]

@@ -26,6 +26,7 @@ kept no record, e.g. `summarize(final)` alone).
 Policies see `obs` by default; a policy with the class attribute `sees_state = True`
 (an oracle) gets the whole `SceneState` in `init` and `act` instead.
 """
+
 from __future__ import annotations
 
 import math
@@ -35,7 +36,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from sensorseg_jax.params import check_batch_size
-from sensorseg_jax.scenes.base import BALL_OUT, EVENT_NAMES, GOAL, ROBOT_OUT, RUNNING, TIMEOUT, Scene, SceneState
+from sensorseg_jax.scenes.base import (
+    BALL_OUT,
+    EVENT_NAMES,
+    GOAL,
+    ROBOT_OUT,
+    RUNNING,
+    TIMEOUT,
+    Scene,
+    SceneState,
+)
 
 
 def make_starts(scene: Scene, params, num_trials: int, seed: int) -> SceneState:
@@ -56,9 +66,9 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-RECENT_WINDOW = 64        # ticks of primitives kept per trial for the taxonomy
-LOOP_MAX_DISTINCT = 3     # a loop switches among at most this many primitives ...
-LOOP_MIN_SWITCHES = 4     # ... at least this many times within the window
+RECENT_WINDOW = 64  # ticks of primitives kept per trial for the taxonomy
+LOOP_MAX_DISTINCT = 3  # a loop switches among at most this many primitives ...
+LOOP_MIN_SWITCHES = 4  # ... at least this many times within the window
 
 
 def policy_input(policy, state: SceneState):
@@ -91,7 +101,9 @@ def _run_trials_fn(scene: Scene, params, record: bool):
             s = jax.vmap(lambda st, a: scene.step(st, a, params))(s, prims)
             return s, pc, k, i + 1, recent
 
-        final, _, _, _, recent = jax.lax.while_loop(cond, body, (starts, carry0, key, jnp.int32(0), recent0))
+        final, _, _, _, recent = jax.lax.while_loop(
+            cond, body, (starts, carry0, key, jnp.int32(0), recent0)
+        )
         return (final, recent) if record else final
 
     return run
@@ -116,14 +128,18 @@ def _jitted(make, scene: Scene, params, *static):
     return _JITTED[key][1]
 
 
-def run_trials(scene: Scene, params, starts: SceneState, policy, seed: int = 0, record: bool = False):
+def run_trials(
+    scene: Scene, params, starts: SceneState, policy, seed: int = 0, record: bool = False
+):
     """Run `policy` from each start until every trial has ended. Jitted; returns final states.
 
     record=True also returns the last `RECENT_WINDOW` primitives of each trial, int8[n, W],
     slot t % W holding the primitive chosen at tick t (for `summarize`). The record is a
     side output only: the final states are the same either way.
     """
-    return _jitted(_run_trials_fn, scene, params, bool(record))(starts, policy, jax.random.PRNGKey(seed))
+    return _jitted(_run_trials_fn, scene, params, bool(record))(
+        starts, policy, jax.random.PRNGKey(seed)
+    )
 
 
 def window_stats(recent, ticks):
@@ -131,14 +147,18 @@ def window_stats(recent, ticks):
     recent = np.asarray(recent)
     ticks = np.asarray(ticks)
     n, w = recent.shape
-    length = np.minimum(ticks, w)                              # primitives recorded in the window
-    age = np.arange(w)[None, :]                                # 0 = oldest slot of the window
+    length = np.minimum(ticks, w)  # primitives recorded in the window
+    age = np.arange(w)[None, :]  # 0 = oldest slot of the window
     slot = (ticks[:, None] - length[:, None] + age) % w
     seq = np.take_along_axis(recent, slot, axis=1).astype(np.int16)
     valid = age < length[:, None]
     seq = np.where(valid, seq, -1)
     switches = np.sum((seq[:, 1:] != seq[:, :-1]) & valid[:, 1:], axis=1)
-    distinct = np.array([np.unique(row[row >= 0]).size for row in seq], np.int64) if n else np.zeros(0, np.int64)
+    distinct = (
+        np.array([np.unique(row[row >= 0]).size for row in seq], np.int64)
+        if n
+        else np.zeros(0, np.int64)
+    )
     return distinct, switches
 
 
@@ -147,7 +167,12 @@ def timeout_kinds(recent, ticks, timed_out):
     distinct, switches = window_stats(recent, ticks)
     timed_out = np.asarray(timed_out, bool)
     stuck = timed_out & (distinct == 1)
-    loop = timed_out & (distinct >= 2) & (distinct <= LOOP_MAX_DISTINCT) & (switches >= LOOP_MIN_SWITCHES)
+    loop = (
+        timed_out
+        & (distinct >= 2)
+        & (distinct <= LOOP_MAX_DISTINCT)
+        & (switches >= LOOP_MIN_SWITCHES)
+    )
     return stuck, loop, timed_out & ~stuck & ~loop
 
 
@@ -162,19 +187,28 @@ def summarize(final: SceneState, recent=None) -> dict:
     n = int(events.size)
     goals = events == GOAL
     k = int(goals.sum())
-    taxonomy = {"goal": k, **{EVENT_NAMES[e]: int((events == e).sum()) for e in (BALL_OUT, ROBOT_OUT, TIMEOUT)}}
+    taxonomy = {
+        "goal": k,
+        **{EVENT_NAMES[e]: int((events == e).sum()) for e in (BALL_OUT, ROBOT_OUT, TIMEOUT)},
+    }
     if recent is None:
         taxonomy.update(timeout_stuck=None, timeout_loop=None, timeout_other=None)
     else:
         stuck, loop, other = timeout_kinds(recent, ticks, events == TIMEOUT)
-        taxonomy.update(timeout_stuck=int(stuck.sum()), timeout_loop=int(loop.sum()), timeout_other=int(other.sum()))
+        taxonomy.update(
+            timeout_stuck=int(stuck.sum()),
+            timeout_loop=int(loop.sum()),
+            timeout_other=int(other.sum()),
+        )
     return {
         "trials": n,
         "successes": k,
         "success_rate": k / n,
         "success_ci95": list(wilson_interval(k, n)),
         "mean_ticks_to_goal": float(ticks[goals].mean()) if k else None,
-        "failures": {EVENT_NAMES[e]: int((events == e).sum()) for e in (BALL_OUT, ROBOT_OUT, TIMEOUT)},
+        "failures": {
+            EVENT_NAMES[e]: int((events == e).sum()) for e in (BALL_OUT, ROBOT_OUT, TIMEOUT)
+        },
         "taxonomy": taxonomy,
         "eval_ticks": int(ticks.sum()),
     }
@@ -186,6 +220,7 @@ def evaluate(scene: Scene, params, starts: SceneState, policy, seed: int = 0) ->
 
 def trace_trial(scene: Scene, params, start: SceneState, policy, num_ticks: int, seed: int = 0):
     """One trial tick by tick (for pictures): the states [num_ticks + 1] and primitives [num_ticks]."""
+
     def body(carry, key):
         s, pc = carry
         prim, pc = policy.act(pc, policy_input(policy, s), key)
@@ -193,7 +228,11 @@ def trace_trial(scene: Scene, params, start: SceneState, policy, num_ticks: int,
         return (s, pc), (s, prim)
 
     def run(start, policy, key):
-        _, (states, prims) = jax.lax.scan(body, (start, policy.init(policy_input(policy, start))), jax.random.split(key, num_ticks))
+        _, (states, prims) = jax.lax.scan(
+            body,
+            (start, policy.init(policy_input(policy, start))),
+            jax.random.split(key, num_ticks),
+        )
         return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), start, states), prims
 
     return jax.jit(run)(start, policy, jax.random.PRNGKey(seed))

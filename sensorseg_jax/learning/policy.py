@@ -5,6 +5,7 @@ A policy is a pytree (its tables and models are leaves) with two pure methods:
 gives (primitive, carry) every tick. "Repeat the action until the state changes"
 is a carry that remembers the state and the primitive it chose there.
 """
+
 from __future__ import annotations
 
 import jax
@@ -23,7 +24,7 @@ class Policy:
 
 @pytree_dataclass
 class Hold:
-    state: jnp.ndarray      # i32 state the current action was chosen in (-1: none yet)
+    state: jnp.ndarray  # i32 state the current action was chosen in (-1: none yet)
     primitive: jnp.ndarray  # i32 primitive being repeated
 
 

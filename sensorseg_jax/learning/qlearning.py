@@ -12,6 +12,7 @@ is num_envs x ticks.
 `make_chunk` gives a jitted `chunk(carry) -> carry` of `chunk_ticks` ticks; `train`
 loops chunks with a progress bar and a stopping rule (see `QConfig`).
 """
+
 from __future__ import annotations
 
 from typing import Callable
@@ -23,7 +24,6 @@ import numpy as np
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.pytree import pytree_dataclass, static
 from sensorseg_jax.scenes.base import GOAL, RUNNING, TIMEOUT, Scene, SceneState
-
 
 KEEP_RULES = ("best", "last")
 
@@ -39,11 +39,11 @@ class QConfig:
 
     alpha: float = 0.25
     gamma: float = 0.9
-    epsilon: float = 0.1                    # random primitive this often, else greedy
-    max_action_ticks: int = 100             # an action that has not changed the state ends here
+    epsilon: float = 0.1  # random primitive this often, else greedy
+    max_action_ticks: int = 100  # an action that has not changed the state ends here
     num_envs: int = static(16384)
     chunk_ticks: int = static(250)
-    pool_size: int = static(16384)          # fresh starts drawn per chunk
+    pool_size: int = static(16384)  # fresh starts drawn per chunk
     budget_ticks: int = static(500_000_000)
     eval_every_ticks: int = static(25_000_000)
     val_trials: int = static(1000)
@@ -59,8 +59,15 @@ class QConfig:
     keep: str = static("best")
 
     def validate(self) -> "QConfig":
-        for name in ("num_envs", "chunk_ticks", "pool_size", "budget_ticks", "eval_every_ticks",
-                     "val_trials", "patience"):
+        for name in (
+            "num_envs",
+            "chunk_ticks",
+            "pool_size",
+            "budget_ticks",
+            "eval_every_ticks",
+            "val_trials",
+            "patience",
+        ):
             check_batch_size(name, getattr(self, name))
         if self.keep not in KEEP_RULES:
             raise ParamError(f"keep={self.keep!r} must be one of {KEEP_RULES}")
@@ -73,15 +80,17 @@ class QConfig:
 
 @pytree_dataclass
 class QCarry:
-    states: SceneState      # [B] current scene states
-    state: jnp.ndarray      # i32[B] state the current action started in
+    states: SceneState  # [B] current scene states
+    state: jnp.ndarray  # i32[B] state the current action started in
     primitive: jnp.ndarray  # i32[B] primitive being repeated
-    held: jnp.ndarray       # i32[B] ticks it has been held
-    q: jnp.ndarray          # f32[S, A]
+    held: jnp.ndarray  # i32[B] ticks it has been held
+    q: jnp.ndarray  # f32[S, A]
     key: jnp.ndarray
     transitions: jnp.ndarray  # i32 actions completed (for the log)
-    goals: jnp.ndarray        # i32 goals scored while learning
-    restart: jnp.ndarray      # i32[B] pool index an env that ended its trial in the last tick restarts from
+    goals: jnp.ndarray  # i32 goals scored while learning
+    restart: (
+        jnp.ndarray
+    )  # i32[B] pool index an env that ended its trial in the last tick restarts from
 
 
 def q_update(q, s, a, r, s_next, terminal, mask, alpha, gamma):
@@ -102,8 +111,14 @@ def epsilon_greedy(key, q, s, epsilon):
     return jnp.where(explore, random, jnp.argmax(q[s], axis=-1)).astype(jnp.int32)
 
 
-def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config: QConfig,
-               easiness: Callable | None = None):
+def make_chunk(
+    scene: Scene,
+    params,
+    classify: Callable,
+    num_states: int,
+    config: QConfig,
+    easiness: Callable | None = None,
+):
     """Jittable `init(key) -> QCarry` and `chunk(carry, share) -> carry` (chunk_ticks ticks).
 
     `share` in (0, 1]: trials restart from the easiest `share` of the pool (needs `easiness`).
@@ -117,14 +132,26 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
         q = jnp.zeros((num_states, A), jnp.float32)
         s = classify_batch(states.obs)
         prim = epsilon_greedy(k_act, q, s, config.epsilon)
-        return QCarry(states=states, state=s, primitive=prim, held=jnp.zeros_like(s), q=q, key=key,
-                      transitions=jnp.int32(0), goals=jnp.int32(0), restart=jnp.zeros_like(s))
+        return QCarry(
+            states=states,
+            state=s,
+            primitive=prim,
+            held=jnp.zeros_like(s),
+            q=q,
+            key=key,
+            transitions=jnp.int32(0),
+            goals=jnp.int32(0),
+            restart=jnp.zeros_like(s),
+        )
 
     def restart(states: SceneState, pick, pool: SceneState) -> SceneState:
         """Envs whose trial has ended start afresh from pool[pick]."""
         done = states.event != RUNNING
-        return jax.tree.map(lambda p, s: jnp.where(done.reshape(done.shape + (1,) * (s.ndim - 1)), p[pick], s),
-                            pool, states)
+        return jax.tree.map(
+            lambda p, s: jnp.where(done.reshape(done.shape + (1,) * (s.ndim - 1)), p[pick], s),
+            pool,
+            states,
+        )
 
     def tick(c: QCarry, pool: SceneState, pool_s, num_easy, key):
         # The restarts drawn in the last tick happen here, on the carried (stored) states: XLA
@@ -138,15 +165,24 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
         ended = done | (s_next != c.state) | (held >= config.max_action_ticks)
         reward = (states.event == GOAL).astype(jnp.float32)
         terminal = done & (states.event != TIMEOUT)  # a time-out is a cut, not an end: bootstrap
-        q = q_update(c.q, c.state, c.primitive, reward, s_next, terminal, ended, config.alpha, config.gamma)
+        q = q_update(
+            c.q, c.state, c.primitive, reward, s_next, terminal, ended, config.alpha, config.gamma
+        )
         # Finished trials restart from the pool of fresh starts (at the next tick's start).
         pick = jax.random.randint(k_pick, done.shape, 0, num_easy)
         s_now = jnp.where(done, pool_s[pick], s_next)
         new_prim = epsilon_greedy(k_act, q, s_now, config.epsilon)
-        return QCarry(states=states, state=jnp.where(ended, s_now, c.state),
-                      primitive=jnp.where(ended, new_prim, c.primitive), held=jnp.where(ended, 0, held),
-                      q=q, key=c.key, transitions=c.transitions + jnp.sum(ended).astype(jnp.int32),
-                      goals=c.goals + jnp.sum(reward > 0).astype(jnp.int32), restart=pick)
+        return QCarry(
+            states=states,
+            state=jnp.where(ended, s_now, c.state),
+            primitive=jnp.where(ended, new_prim, c.primitive),
+            held=jnp.where(ended, 0, held),
+            q=q,
+            key=c.key,
+            transitions=c.transitions + jnp.sum(ended).astype(jnp.int32),
+            goals=c.goals + jnp.sum(reward > 0).astype(jnp.int32),
+            restart=pick,
+        )
 
     def chunk(c: QCarry, share=1.0) -> QCarry:
         key, k_pool, k_ticks = jax.random.split(c.key, 3)
@@ -154,17 +190,32 @@ def make_chunk(scene: Scene, params, classify: Callable, num_states: int, config
         if easiness is not None:  # easiest first, so the first num_easy are the easy missions
             order = jnp.argsort(-jax.vmap(easiness)(pool.obs))
             pool = jax.tree.map(lambda a: a[order], pool)
-        num_easy = jnp.clip(jnp.ceil(share * config.pool_size), 1, config.pool_size).astype(jnp.int32)
+        num_easy = jnp.clip(jnp.ceil(share * config.pool_size), 1, config.pool_size).astype(
+            jnp.int32
+        )
         pool_s = classify_batch(pool.obs)
-        c, _ = jax.lax.scan(lambda cc, k: (tick(cc, pool, pool_s, num_easy, k), None), c,
-                            jax.random.split(k_ticks, config.chunk_ticks))
+        c, _ = jax.lax.scan(
+            lambda cc, k: (tick(cc, pool, pool_s, num_easy, k), None),
+            c,
+            jax.random.split(k_ticks, config.chunk_ticks),
+        )
         return c.replace(key=key, states=restart(c.states, c.restart, pool))  # this chunk's pool
 
     return init, chunk
 
 
-def train(scene: Scene, params, classify: Callable, num_states: int, make_policy: Callable,
-          config: QConfig, key, validate: Callable, progress: bool = True, easiness: Callable | None = None):
+def train(
+    scene: Scene,
+    params,
+    classify: Callable,
+    num_states: int,
+    make_policy: Callable,
+    config: QConfig,
+    key,
+    validate: Callable,
+    progress: bool = True,
+    easiness: Callable | None = None,
+):
     """Run chunks until the budget or the stopping rule. Returns (q, log dict).
 
     `make_policy(q)` builds the greedy policy; `validate(policy) -> success rate` measures
@@ -176,7 +227,9 @@ def train(scene: Scene, params, classify: Callable, num_states: int, make_policy
         raise ParamError(f"easy_ticks={config.easy_ticks} needs an easiness(obs) function")
     from tqdm.auto import tqdm
 
-    init, chunk = make_chunk(scene, params, classify, num_states, config, easiness if config.easy_ticks else None)
+    init, chunk = make_chunk(
+        scene, params, classify, num_states, config, easiness if config.easy_ticks else None
+    )
     carry = jax.jit(init)(key)
     chunk = jax.jit(chunk)
     ticks_per_chunk = config.num_envs * config.chunk_ticks
@@ -184,11 +237,20 @@ def train(scene: Scene, params, classify: Callable, num_states: int, make_policy
     max_chunks = max(1, config.budget_ticks // ticks_per_chunk)
     curve, best, stale, ticks = [], -1.0, 0, 0
     kept = {"q": None, "val_success_rate": -1.0, "ticks": 0}
-    bar = tqdm(total=max_chunks * ticks_per_chunk, desc="Q-learning (hand-designed grid)", unit="tick",
-               unit_scale=True, disable=not progress, leave=False)
+    bar = tqdm(
+        total=max_chunks * ticks_per_chunk,
+        desc="Q-learning (hand-designed grid)",
+        unit="tick",
+        unit_scale=True,
+        disable=not progress,
+        leave=False,
+    )
     for i in range(1, max_chunks + 1):
-        share = min(1.0, config.easy_start + (1 - config.easy_start) * ticks / config.easy_ticks) \
-            if config.easy_ticks else 1.0
+        share = (
+            min(1.0, config.easy_start + (1 - config.easy_start) * ticks / config.easy_ticks)
+            if config.easy_ticks
+            else 1.0
+        )
         carry = chunk(carry, share)
         ticks += ticks_per_chunk
         bar.update(ticks_per_chunk)
@@ -209,9 +271,16 @@ def train(scene: Scene, params, classify: Callable, num_states: int, make_policy
     bar.close()
     stopped = "budget" if ticks >= max_chunks * ticks_per_chunk else "no_improvement"
     q = carry.q if config.keep == "last" or kept["q"] is None else kept["q"]
-    log = {"search_ticks": ticks, "learning_curve": curve, "stopped_by": stopped, "kept": config.keep,
-           "kept_at_ticks": ticks if config.keep == "last" else kept["ticks"],
-           "kept_val_success_rate": curve[-1]["val_success_rate"] if config.keep == "last"
-           else kept["val_success_rate"],
-           "actions_completed": int(carry.transitions), "states_visited": int(np.sum(np.any(np.asarray(carry.q) != 0, 1)))}
+    log = {
+        "search_ticks": ticks,
+        "learning_curve": curve,
+        "stopped_by": stopped,
+        "kept": config.keep,
+        "kept_at_ticks": ticks if config.keep == "last" else kept["ticks"],
+        "kept_val_success_rate": curve[-1]["val_success_rate"]
+        if config.keep == "last"
+        else kept["val_success_rate"],
+        "actions_completed": int(carry.transitions),
+        "states_visited": int(np.sum(np.any(np.asarray(carry.q) != 0, 1))),
+    }
     return q, log

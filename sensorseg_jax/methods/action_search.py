@@ -9,6 +9,7 @@ Sweeps repeat this over every state. The search is robot time: every tick of eve
 candidate trial counts (`ticks`). A memoryless map over aliased states is a POMDP policy,
 for which a value learner can oscillate (docs/results.md); scoring whole trials cannot.
 """
+
 from __future__ import annotations
 
 from typing import Callable
@@ -47,13 +48,23 @@ def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: i
         def one(a):
             final = run(starts, set_action(policy, state, a), jax.random.PRNGKey(0))
             return jnp.sum(final.event == GOAL), jnp.sum(final.t)
+
         return jax.vmap(one)(jnp.arange(num_primitives))
 
     return jax.jit(score)
 
 
-def search_actions(scene: Scene, params, policy, set_action: Callable, get_action: Callable, states,
-                   starts, config: SearchConfig = SearchConfig(), progress: bool = True):
+def search_actions(
+    scene: Scene,
+    params,
+    policy,
+    set_action: Callable,
+    get_action: Callable,
+    states,
+    starts,
+    config: SearchConfig = SearchConfig(),
+    progress: bool = True,
+):
     """Coordinate ascent over `states` (ints, in this order) on `starts`; returns (policy, log).
 
     `set_action(policy, state, a)` gives the policy with state's primitive set to a (jittable,
@@ -64,8 +75,13 @@ def search_actions(scene: Scene, params, policy, set_action: Callable, get_actio
     trials, sweeps = starts.t.shape[0], config.validate().sweeps
     score = _candidates_fn(scene, params, set_action, scene.num_primitives)
     ticks, changes, curve = 0, [], []
-    bar = tqdm(total=sweeps * len(states), desc="method 1: actions by trial", unit="state",
-               disable=not progress, leave=False)
+    bar = tqdm(
+        total=sweeps * len(states),
+        desc="method 1: actions by trial",
+        unit="state",
+        disable=not progress,
+        leave=False,
+    )
     for sweep in range(sweeps):
         for s in states:
             goals, used = (np.asarray(a) for a in score(starts, policy, jnp.int32(s)))
@@ -75,17 +91,30 @@ def search_actions(scene: Scene, params, policy, set_action: Callable, get_actio
             curve.append(int(goals[current]))
             if goals[best] > goals[current]:
                 policy = set_action(policy, jnp.int32(s), jnp.int32(best))
-                changes.append({"sweep": sweep, "state": int(s), "from": current, "to": best,
-                                "goals": [int(goals[current]), int(goals[best])]})
+                changes.append(
+                    {
+                        "sweep": sweep,
+                        "state": int(s),
+                        "from": current,
+                        "to": best,
+                        "goals": [int(goals[current]), int(goals[best])],
+                    }
+                )
             bar.update(1)
             bar.set_postfix(goals=int(goals.max()), of=trials)
     bar.close()
-    return policy, {"search_ticks": ticks, "trials": trials, "sweeps": sweeps, "changes": changes,
-                    "goals_before_each_state": curve}
+    return policy, {
+        "search_ticks": ticks,
+        "trials": trials,
+        "sweeps": sweeps,
+        "changes": changes,
+        "goals_before_each_state": curve,
+    }
 
 
-def search_method1_actions(scene: Scene, params, policy, key, config: SearchConfig = SearchConfig(),
-                           progress: bool = True):
+def search_method1_actions(
+    scene: Scene, params, policy, key, config: SearchConfig = SearchConfig(), progress: bool = True
+):
     """A method 1 policy's map searched on `config.trials` fresh starts drawn from `key`, the
     most visited states first (visits counted by running the built map on those starts, and
     those ticks counted too). Returns (policy, log)."""
@@ -94,7 +123,20 @@ def search_method1_actions(scene: Scene, params, policy, key, config: SearchConf
     starts = scene.reset_batch(key, params, config.validate().trials)
     visits = execution_stats(scene, params, starts, policy)
     order = sorted(policy.decision_states(), key=lambda j: -int(visits["decisions"][j]))
-    found, log = search_actions(scene, params, policy, lambda p, s, a: p.with_action(s, a),
-                                lambda p, s: p.action_of(s), order, starts, config, progress)
-    return found, {**log, "search_ticks": log["search_ticks"] + visits["ticks"], "order": order,
-                   "visits": [int(visits["decisions"][j]) for j in order]}
+    found, log = search_actions(
+        scene,
+        params,
+        policy,
+        lambda p, s, a: p.with_action(s, a),
+        lambda p, s: p.action_of(s),
+        order,
+        starts,
+        config,
+        progress,
+    )
+    return found, {
+        **log,
+        "search_ticks": log["search_ticks"] + visits["ticks"],
+        "order": order,
+        "visits": [int(visits["decisions"][j]) for j in order],
+    }

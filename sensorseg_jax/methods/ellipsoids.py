@@ -14,6 +14,7 @@ many points against many ellipsoids is one matrix product (no per-pair solves).
 Each ellipsoid has a `rank` (method 1: its stage): where ellipsoids of different
 rank overlap, the lowest rank owns the vector; within a rank the smallest Delta.
 """
+
 from __future__ import annotations
 
 import jax
@@ -26,11 +27,11 @@ from sensorseg_jax.pytree import pytree_dataclass
 class Ellipsoids:
     """K slots of ellipsoids; inactive slots are ignored everywhere."""
 
-    mean: jnp.ndarray       # f32[K, m]
-    cov: jnp.ndarray        # f32[K, m, m]
-    whiten: jnp.ndarray     # f32[K, m, m], W = chol(cov)^-1, so W cov W^T = I
-    active: jnp.ndarray     # bool[K]
-    rank: jnp.ndarray       # i32[K], lower rank wins overlaps (method 1: the stage)
+    mean: jnp.ndarray  # f32[K, m]
+    cov: jnp.ndarray  # f32[K, m, m]
+    whiten: jnp.ndarray  # f32[K, m, m], W = chol(cov)^-1, so W cov W^T = I
+    active: jnp.ndarray  # bool[K]
+    rank: jnp.ndarray  # i32[K], lower rank wins overlaps (method 1: the stage)
 
     @property
     def dim(self) -> int:
@@ -43,8 +44,13 @@ class Ellipsoids:
 
 def empty(capacity: int, dim: int) -> Ellipsoids:
     eye = jnp.broadcast_to(jnp.eye(dim), (capacity, dim, dim))
-    return Ellipsoids(mean=jnp.zeros((capacity, dim)), cov=eye, whiten=eye,
-                      active=jnp.zeros(capacity, bool), rank=jnp.zeros(capacity, jnp.int32))
+    return Ellipsoids(
+        mean=jnp.zeros((capacity, dim)),
+        cov=eye,
+        whiten=eye,
+        active=jnp.zeros(capacity, bool),
+        rank=jnp.zeros(capacity, jnp.int32),
+    )
 
 
 def fit(points, mask, scale, ridge: float = 1e-3, min_points: int | None = None):
@@ -70,7 +76,9 @@ def mahalanobis(ells: Ellipsoids, x):
     over the short last axis is an unvectorised loop there: this is 6x faster at 16 slots).
     """
     K, m, _ = ells.whiten.shape
-    z = (ells.whiten.reshape(K * m, m) @ x).reshape(K, m) - jnp.einsum("kij,kj->ki", ells.whiten, ells.mean)
+    z = (ells.whiten.reshape(K * m, m) @ x).reshape(K, m) - jnp.einsum(
+        "kij,kj->ki", ells.whiten, ells.mean
+    )
     delta = z[:, 0] * z[:, 0]
     for i in range(1, m):
         delta = delta + z[:, i] * z[:, i]

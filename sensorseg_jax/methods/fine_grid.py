@@ -8,6 +8,7 @@ ball cell * goal cells + goal cell. Levels 6: 38 x 218 = 8284 states, 6^5 = 7776
 them with ball and goal observed. The policy holds each primitive until the state
 changes, as the previous work's does (`learning.policy.hold_until_state_changes`).
 """
+
 from __future__ import annotations
 
 import jax.numpy as jnp
@@ -31,11 +32,11 @@ class FineGrid:
 
     @property
     def ball_cells(self) -> int:
-        return self.levels ** 2 + 2
+        return self.levels**2 + 2
 
     @property
     def goal_cells(self) -> int:
-        return self.levels ** 3 + 2
+        return self.levels**3 + 2
 
     @property
     def num_states(self) -> int:
@@ -43,7 +44,7 @@ class FineGrid:
 
     @property
     def num_observed_states(self) -> int:
-        return self.levels ** 5
+        return self.levels**5
 
     @staticmethod
     def from_quantiles(x, visible, levels: int = 6) -> "FineGrid":
@@ -65,15 +66,23 @@ class FineGrid:
     @staticmethod
     def even(ranges, levels: int = 6) -> "FineGrid":
         """Cuts splitting each (low, high) range evenly."""
-        return FineGrid(cuts=jnp.asarray([np.linspace(lo, hi, levels + 1)[1:-1] for lo, hi in ranges], jnp.float32))
+        return FineGrid(
+            cuts=jnp.asarray(
+                [np.linspace(lo, hi, levels + 1)[1:-1] for lo, hi in ranges], jnp.float32
+            )
+        )
 
 
 def fine_state(grid: FineGrid, obs: Obs):
     """The fine-grid state index of one observation."""
     n = grid.levels
     lv = [jnp.sum(obs.x[i] >= grid.cuts[i]).astype(jnp.int32) for i in range(5)]
-    ball = jnp.where(obs.visible[0], lv[1] * n + lv[0], jnp.where(obs.side[0] < 0, n * n, n * n + 1))
-    goal = jnp.where(obs.visible[1], (lv[3] * n + lv[2]) * n + lv[4], jnp.where(obs.side[1] < 0, n ** 3, n ** 3 + 1))
+    ball = jnp.where(
+        obs.visible[0], lv[1] * n + lv[0], jnp.where(obs.side[0] < 0, n * n, n * n + 1)
+    )
+    goal = jnp.where(
+        obs.visible[1], (lv[3] * n + lv[2]) * n + lv[4], jnp.where(obs.side[1] < 0, n**3, n**3 + 1)
+    )
     return (ball * grid.goal_cells + goal).astype(jnp.int32)
 
 

@@ -6,6 +6,7 @@ lost-left and lost-right = 29. State = ball cell * 29 + goal cell: 319 states,
 243 = 3^5 of them with ball and goal observed. Thresholds at thirds of each
 feature's nominal range (`sensing.camera.FEATURE_RANGES`).
 """
+
 from __future__ import annotations
 
 import jax.numpy as jnp
@@ -18,7 +19,7 @@ from sensorseg_jax.sensing.obs import Obs
 
 BALL_CELLS, GOAL_CELLS = 11, 29
 NUM_STATES = BALL_CELLS * GOAL_CELLS
-NUM_OBSERVED_STATES = 3 ** 5
+NUM_OBSERVED_STATES = 3**5
 
 
 def _thirds(lo, hi):
@@ -33,7 +34,9 @@ class GridThresholds:
 
     @staticmethod
     def thirds() -> "GridThresholds":
-        return GridThresholds(cuts=jnp.array([_thirds(lo, hi) for lo, hi in FEATURE_RANGES], jnp.float32))
+        return GridThresholds(
+            cuts=jnp.array([_thirds(lo, hi) for lo, hi in FEATURE_RANGES], jnp.float32)
+        )
 
 
 def _level(value, cuts):
@@ -44,7 +47,9 @@ def grid_state(th: GridThresholds, obs: Obs):
     """The hand-designed state index of one observation."""
     lv = [_level(obs.x[i], th.cuts[i]) for i in range(5)]
     ball = jnp.where(obs.visible[0], lv[1] * 3 + lv[0], jnp.where(obs.side[0] < 0, 9, 10))
-    goal = jnp.where(obs.visible[1], (lv[3] * 3 + lv[2]) * 3 + lv[4], jnp.where(obs.side[1] < 0, 27, 28))
+    goal = jnp.where(
+        obs.visible[1], (lv[3] * 3 + lv[2]) * 3 + lv[4], jnp.where(obs.side[1] < 0, 27, 28)
+    )
     return (ball * GOAL_CELLS + goal).astype(jnp.int32)
 
 

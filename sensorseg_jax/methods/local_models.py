@@ -21,6 +21,7 @@ pure jnp over fixed shapes, so a whole learner jits and vmaps.
   threshold, divide the data in two by cluster analysis (2-means in the weighted
   norm) and fit again" (policy A), plus the reinforcement-signal split (policy B).
 """
+
 from __future__ import annotations
 
 import jax
@@ -35,16 +36,16 @@ _BIG = 1e30
 class DataSet:
     """The data sets d_i = (m_i, s_i, sdot_i), N slots, plus what the learner keeps per datum."""
 
-    s: jnp.ndarray         # f32[N, d] sensor vector (normalised)
-    sdot: jnp.ndarray      # f32[N, d] its gradient per tick (normalised), running mean over merges
-    m: jnp.ndarray         # i32[N] primitive
-    region: jnp.ndarray    # i32[N] the region (state) the datum represents
-    valid: jnp.ndarray     # bool[N] slot in use
-    count: jnp.ndarray     # f32[N] observations merged into the datum (>= 1 when valid)
+    s: jnp.ndarray  # f32[N, d] sensor vector (normalised)
+    sdot: jnp.ndarray  # f32[N, d] its gradient per tick (normalised), running mean over merges
+    m: jnp.ndarray  # i32[N] primitive
+    region: jnp.ndarray  # i32[N] the region (state) the datum represents
+    valid: jnp.ndarray  # bool[N] slot in use
+    count: jnp.ndarray  # f32[N] observations merged into the datum (>= 1 when valid)
     observed: jnp.ndarray  # bool[N] every object was in view at s
-    goal: jnp.ndarray      # f32[N] policy B: actions through the datum that ended in the goal
-    other: jnp.ndarray     # f32[N] ... that ended anywhere else
-    tag: jnp.ndarray       # i32[N] id of the last action that touched the datum
+    goal: jnp.ndarray  # f32[N] policy B: actions through the datum that ended in the goal
+    other: jnp.ndarray  # f32[N] ... that ended anywhere else
+    tag: jnp.ndarray  # i32[N] id of the last action that touched the datum
     overflow: jnp.ndarray  # i32 observations handled by the eviction rule (capacity full)
 
     @property
@@ -54,10 +55,19 @@ class DataSet:
 
 def empty_data(capacity: int, dim: int) -> DataSet:
     z = jnp.zeros
-    return DataSet(s=z((capacity, dim)), sdot=z((capacity, dim)), m=z(capacity, jnp.int32),
-                   region=z(capacity, jnp.int32), valid=z(capacity, bool), count=z(capacity),
-                   observed=z(capacity, bool), goal=z(capacity), other=z(capacity),
-                   tag=jnp.full(capacity, -1, jnp.int32), overflow=jnp.int32(0))
+    return DataSet(
+        s=z((capacity, dim)),
+        sdot=z((capacity, dim)),
+        m=z(capacity, jnp.int32),
+        region=z(capacity, jnp.int32),
+        valid=z(capacity, bool),
+        count=z(capacity),
+        observed=z(capacity, bool),
+        goal=z(capacity),
+        other=z(capacity),
+        tag=jnp.full(capacity, -1, jnp.int32),
+        overflow=jnp.int32(0),
+    )
 
 
 def sq_dists(points, q):
@@ -101,7 +111,9 @@ def add_datum(data: DataSet, s, sdot, m, region, observed, tag, eps, beta, enabl
     touched = merge | register
     new = data.replace(
         s=put(data.s, s, register),
-        sdot=put(data.sdot, jnp.where(merge, (1 - beta) * data.sdot[k] + beta * sdot, sdot), touched),
+        sdot=put(
+            data.sdot, jnp.where(merge, (1 - beta) * data.sdot[k] + beta * sdot, sdot), touched
+        ),
         m=put(data.m, m, register),
         region=put(data.region, region, register),
         valid=put(data.valid, True, register),
@@ -110,7 +122,8 @@ def add_datum(data: DataSet, s, sdot, m, region, observed, tag, eps, beta, enabl
         goal=put(data.goal, 0.0, register),
         other=put(data.other, 0.0, register),
         tag=put(data.tag, tag, touched),
-        overflow=data.overflow + (enabled & full).astype(jnp.int32))
+        overflow=data.overflow + (enabled & full).astype(jnp.int32),
+    )
     return new, jnp.where(touched, k, -1).astype(jnp.int32)
 
 
@@ -118,8 +131,11 @@ def label_outcome(data: DataSet, tag, goal, enabled=True, first_tag=None) -> Dat
     """Policy B bookkeeping: the action `tag` ended in the goal (or not); mark its data.
     With `first_tag`: the actions first_tag..tag (a whole trial) ended in the goal (or not).
     (A `cond`, so that one learner skips the pass over the data when nothing ended.)"""
+
     def mark(d):
-        hit = d.valid & ((d.tag == tag) if first_tag is None else ((d.tag >= first_tag) & (d.tag <= tag)))
+        hit = d.valid & (
+            (d.tag == tag) if first_tag is None else ((d.tag >= first_tag) & (d.tag <= tag))
+        )
         g = jnp.asarray(goal, jnp.float32)
         return d.replace(goal=d.goal + hit * g, other=d.other + hit * (1.0 - g))
 
@@ -128,13 +144,14 @@ def label_outcome(data: DataSet, tag, goal, enabled=True, first_tag=None) -> Dat
 
 # --- local linear models ---------------------------------------------------------------
 
+
 @pytree_dataclass
 class LocalModels:
     """sdot = A s + b per (region, primitive); `var` is the unbiased residual variance."""
 
-    A: jnp.ndarray    # f32[R, M, d, d]
-    b: jnp.ndarray    # f32[R, M, d]
-    n: jnp.ndarray    # f32[R, M] number of data behind each model
+    A: jnp.ndarray  # f32[R, M, d, d]
+    b: jnp.ndarray  # f32[R, M, d]
+    n: jnp.ndarray  # f32[R, M] number of data behind each model
     var: jnp.ndarray  # f32[R, M]
 
     def predict(self, r, s):
@@ -157,8 +174,9 @@ def data_weights(data: DataSet, weight_cap):
     return jnp.where(data.valid, jnp.minimum(data.count, weight_cap), 0.0)
 
 
-def fit_models(data: DataSet, num_regions: int, num_primitives: int, ridge=1e-3,
-               weight_cap=5.0) -> LocalModels:
+def fit_models(
+    data: DataSet, num_regions: int, num_primitives: int, ridge=1e-3, weight_cap=5.0
+) -> LocalModels:
     """Weighted least squares of sdot on [s, 1] for every (region, primitive) at once.
 
     A small ridge pulls each regional model towards the primitive's global model
@@ -177,22 +195,27 @@ def fit_models(data: DataSet, num_regions: int, num_primitives: int, ridge=1e-3,
     m = jnp.where(data.valid, data.m, M)
     G0 = jax.ops.segment_sum(xx, m, M + 1)[:M]
     H0 = jax.ops.segment_sum(xy, m, M + 1)[:M]
-    theta0 = _solve(G0, H0, ridge, jnp.zeros((M, p, d)))                     # [M, p, d]
+    theta0 = _solve(G0, H0, ridge, jnp.zeros((M, p, d)))  # [M, p, d]
     seg = jnp.where(data.valid, data.region * M + data.m, R * M)
     G = jax.ops.segment_sum(xx, seg, R * M + 1)[:-1]
     H = jax.ops.segment_sum(xy, seg, R * M + 1)[:-1]
-    theta = _solve(G, H, ridge, jnp.tile(theta0, (R, 1, 1)))                 # [R*M, p, d]
+    theta = _solve(G, H, ridge, jnp.tile(theta0, (R, 1, 1)))  # [R*M, p, d]
     resid = data.sdot - jnp.einsum("np,npd->nd", x, theta[jnp.minimum(seg, R * M - 1)])
-    sse = jax.ops.segment_sum(w * jnp.sum(resid ** 2, -1), seg, R * M + 1)[:-1]
+    sse = jax.ops.segment_sum(w * jnp.sum(resid**2, -1), seg, R * M + 1)[:-1]
     sw = jax.ops.segment_sum(w, seg, R * M + 1)[:-1]
     n = jax.ops.segment_sum(data.valid.astype(jnp.float32), seg, R * M + 1)[:-1]
     var = jnp.where(n > p, sse / jnp.maximum(sw, 1e-12) * n / jnp.maximum(n - p, 1.0), 0.0)
     theta = theta.reshape(R, M, p, d)
-    return LocalModels(A=jnp.swapaxes(theta[:, :, :d, :], -1, -2), b=theta[:, :, d, :],
-                       n=n.reshape(R, M), var=var.reshape(R, M))
+    return LocalModels(
+        A=jnp.swapaxes(theta[:, :, :d, :], -1, -2),
+        b=theta[:, :, d, :],
+        n=n.reshape(R, M),
+        var=var.reshape(R, M),
+    )
 
 
 # --- splitting ---------------------------------------------------------------------------
+
 
 def two_means(points, mask, iters: int = 8):
     """2-means in the (normalised) Euclidean norm over the masked points.
@@ -242,20 +265,20 @@ class SplitRule:
     """When and how `segment` divides a region (array fields: sweepable)."""
 
     var_threshold: float = 5e-3  # policy A: split while the residual variance exceeds this
-    min_split_data: int = 16     # a model needs this many data (of its primitive) to be split
-    min_child_data: int = 6      # each half of a split keeps at least this many (same primitive)
-    purity_gap: float = 0.5      # policy B: goal fraction of the goal half minus the other half
-    policy_b: bool = True        # use policy B at all
+    min_split_data: int = 16  # a model needs this many data (of its primitive) to be split
+    min_child_data: int = 6  # each half of a split keeps at least this many (same primitive)
+    purity_gap: float = 0.5  # policy B: goal fraction of the goal half minus the other half
+    policy_b: bool = True  # use policy B at all
     ridge: float = 1e-3
     weight_cap: float = 5.0
 
 
 @pytree_dataclass
 class SegmentStats:
-    splits_a: jnp.ndarray       # i32 policy A splits done
-    splits_b: jnp.ndarray       # i32 policy B splits done
-    refused: jnp.ndarray        # i32 candidate splits refused (a half too small or impure)
-    capacity_hit: jnp.ndarray   # bool: a split was wanted but the region capacity was full
+    splits_a: jnp.ndarray  # i32 policy A splits done
+    splits_b: jnp.ndarray  # i32 policy B splits done
+    refused: jnp.ndarray  # i32 candidate splits refused (a half too small or impure)
+    capacity_hit: jnp.ndarray  # bool: a split was wanted but the region capacity was full
 
 
 def split_candidates(data: DataSet, models: LocalModels, num_regions, rule: SplitRule):
@@ -263,8 +286,11 @@ def split_candidates(data: DataSet, models: LocalModels, num_regions, rule: Spli
     policy B (mixed goal / elsewhere outcomes), 0 when no split is wanted."""
     R, M = models.n.shape
     active = (jnp.arange(R) < num_regions)[:, None]
-    score_a = jnp.where((models.n >= rule.min_split_data) & (models.var > rule.var_threshold),
-                        1.0 + models.var / rule.var_threshold, 0.0)
+    score_a = jnp.where(
+        (models.n >= rule.min_split_data) & (models.var > rule.var_threshold),
+        1.0 + models.var / rule.var_threshold,
+        0.0,
+    )
     seg = jnp.where(data.valid, data.region * M + data.m, R * M)
     g = jax.ops.segment_sum((data.goal > 0).astype(jnp.float32), seg, R * M + 1)[:-1].reshape(R, M)
     o = jax.ops.segment_sum((data.other > 0).astype(jnp.float32), seg, R * M + 1)[:-1].reshape(R, M)
@@ -273,8 +299,16 @@ def split_candidates(data: DataSet, models: LocalModels, num_regions, rule: Spli
     return jnp.where(active, jnp.where(score_a > 0, score_a, score_b), 0.0)
 
 
-def segment(data: DataSet, num_regions, rule: SplitRule, region_capacity: int, num_primitives: int,
-            max_splits: int = 16, kmeans_iters: int = 8, refused_at=None):
+def segment(
+    data: DataSet,
+    num_regions,
+    rule: SplitRule,
+    region_capacity: int,
+    num_primitives: int,
+    max_splits: int = 16,
+    kmeans_iters: int = 8,
+    refused_at=None,
+):
     """Split regions until no (region, primitive) wants a split, at most `max_splits` tries.
 
     Each try takes the highest-scoring candidate (policy A before B). Policy A
@@ -311,16 +345,24 @@ def segment(data: DataSet, num_regions, rule: SplitRule, region_capacity: int, n
         centres = jnp.where(is_a, two_means(d.s, sel, kmeans_iters), outcome_centres(d, sel))
         to1 = d.valid & (d.region == r) & (sq_dists(d.s, centres[1]) < sq_dists(d.s, centres[0]))
         stay = d.valid & (d.region == r) & ~to1
-        big = (jnp.sum(sel & to1) >= rule.min_child_data) & (jnp.sum(sel & stay) >= rule.min_child_data)
+        big = (jnp.sum(sel & to1) >= rule.min_child_data) & (
+            jnp.sum(sel & stay) >= rule.min_child_data
+        )
         pure = is_a | (goal_purity(d, sel & stay) - goal_purity(d, sel & to1) >= rule.purity_gap)
         ok = big & pure
         d = d.replace(region=jnp.where(ok & to1, nr, d.region))
         new_models = fit(d)
         models = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new_models, models)
         changed = ((jnp.arange(R) == r) | (jnp.arange(R) == nr))[:, None]
-        refused = jnp.where(ok, jnp.where(changed, 0.0, refused), refused.at[r, m].set(models.n[r, m]))
-        stats = SegmentStats(splits_a=stats.splits_a + (ok & is_a), splits_b=stats.splits_b + (ok & ~is_a),
-                             refused=stats.refused + ~ok, capacity_hit=stats.capacity_hit)
+        refused = jnp.where(
+            ok, jnp.where(changed, 0.0, refused), refused.at[r, m].set(models.n[r, m])
+        )
+        stats = SegmentStats(
+            splits_a=stats.splits_a + (ok & is_a),
+            splits_b=stats.splits_b + (ok & ~is_a),
+            refused=stats.refused + ~ok,
+            capacity_hit=stats.capacity_hit,
+        )
         return d, nr + ok.astype(jnp.int32), models, refused, tries + 1, stats
 
     nr = jnp.asarray(num_regions, jnp.int32)
@@ -332,6 +374,22 @@ def segment(data: DataSet, num_regions, rule: SplitRule, region_capacity: int, n
     return d, nr, models, refused, stats
 
 
-__all__ = ["DataSet", "empty_data", "sq_dists", "nearest", "classify", "add_datum", "label_outcome",
-           "LocalModels", "data_weights", "fit_models", "two_means", "outcome_centres", "goal_purity",
-           "SplitRule", "SegmentStats", "split_candidates", "segment"]
+__all__ = [
+    "DataSet",
+    "empty_data",
+    "sq_dists",
+    "nearest",
+    "classify",
+    "add_datum",
+    "label_outcome",
+    "LocalModels",
+    "data_weights",
+    "fit_models",
+    "two_means",
+    "outcome_centres",
+    "goal_purity",
+    "SplitRule",
+    "SegmentStats",
+    "split_candidates",
+    "segment",
+]

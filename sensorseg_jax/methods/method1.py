@@ -17,6 +17,7 @@ Beyond the paper (off by default): a precision boundary per state, an action tha
 after its state's longest built run, a Q-learned map over the states (`learn_actions`);
 `methods.action_search` chooses each state's primitive by trial (Table 1's proposed_plus).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -37,14 +38,14 @@ from sensorseg_jax.sensing.obs import Obs, lost_code, num_lost_codes
 
 @pytree_dataclass
 class Method1Config:
-    action_ticks: int = 100                  # the fixed interval; 1 = the paper's fixed-length reference
-    coverage_threshold: float = 0.95         # stop when this share of observed vectors is in a state
-    ridge: float = 1e-3                      # covariance guard, in units of each feature's range
+    action_ticks: int = 100  # the fixed interval; 1 = the paper's fixed-length reference
+    coverage_threshold: float = 0.95  # stop when this share of observed vectors is in a state
+    ridge: float = 1e-3  # covariance guard, in units of each feature's range
     rollouts_per_stage: int = static(65536)
     max_stages: int = static(12)
     coverage_samples: int = static(16384)
-    min_points: int = static(20)             # fewer successes for a primitive -> no state
-    lost_rollouts: int = static(32768)       # rollouts that pick the action of each lost code
+    min_points: int = static(20)  # fewer successes for a primitive -> no state
+    lost_rollouts: int = static(32768)  # rollouts that pick the action of each lost code
     # Data: rollouts from fresh random resets (explore_envs = 0, the paper's sampling),
     # or, for one-tick actions only, one-tick transitions from every state visited by
     # explore_envs random-primitive runs of explore_ticks ticks (the first stage needs
@@ -65,8 +66,14 @@ class Method1Config:
     overrun: bool = static(False)
 
     def validate(self) -> "Method1Config":
-        for name in ("rollouts_per_stage", "max_stages", "coverage_samples", "min_points", "lost_rollouts",
-                     "explore_ticks"):
+        for name in (
+            "rollouts_per_stage",
+            "max_stages",
+            "coverage_samples",
+            "min_points",
+            "lost_rollouts",
+            "explore_ticks",
+        ):
             check_batch_size(name, getattr(self, name))
         if self.switch_on not in SWITCH_RULES:
             raise ParamError(f"switch_on={self.switch_on!r} must be one of {SWITCH_RULES}")
@@ -77,8 +84,10 @@ class Method1Config:
         if self.explore_envs < 0:
             raise ParamError(f"explore_envs={self.explore_envs} must be >= 0")
         if self.explore_envs and self.action_ticks != 1:
-            raise ParamError(f"explore_envs={self.explore_envs} needs action_ticks=1 (one-tick transitions), "
-                             f"got action_ticks={self.action_ticks}")
+            raise ParamError(
+                f"explore_envs={self.explore_envs} needs action_ticks=1 (one-tick transitions), "
+                f"got action_ticks={self.action_ticks}"
+            )
         if isinstance(self.action_ticks, (int, np.integer)) and self.action_ticks < 1:
             raise ParamError(f"action_ticks={self.action_ticks} must be >= 1")
         if isinstance(self.coverage_threshold, float) and not 0 < self.coverage_threshold <= 1:
@@ -90,14 +99,14 @@ class Method1Config:
 class BuildState:
     """Everything the construction carries from stage to stage."""
 
-    ells: E.Ellipsoids          # K = max_stages * num_primitives slots; stage k fills k*A .. k*A+A-1
-    transitions: jnp.ndarray    # i32[K, K + 1]: successes from slot i ending in slot j (K = goal)
-    stage_ticks: jnp.ndarray    # i32[max_stages] ticks simulated per stage
-    stage_points: jnp.ndarray   # i32[max_stages, A] stored start vectors per primitive
-    coverage: jnp.ndarray       # f32[max_stages] coverage after each stage
-    slot_ticks: jnp.ndarray     # i32[K] longest run among the successes that built each slot
-    num_stages: jnp.ndarray     # i32 stages that added at least one state
-    finished: jnp.ndarray       # bool
+    ells: E.Ellipsoids  # K = max_stages * num_primitives slots; stage k fills k*A .. k*A+A-1
+    transitions: jnp.ndarray  # i32[K, K + 1]: successes from slot i ending in slot j (K = goal)
+    stage_ticks: jnp.ndarray  # i32[max_stages] ticks simulated per stage
+    stage_points: jnp.ndarray  # i32[max_stages, A] stored start vectors per primitive
+    coverage: jnp.ndarray  # f32[max_stages] coverage after each stage
+    slot_ticks: jnp.ndarray  # i32[K] longest run among the successes that built each slot
+    num_stages: jnp.ndarray  # i32 stages that added at least one state
+    finished: jnp.ndarray  # bool
 
 
 NO_STAGE = 1 << 20
@@ -105,12 +114,12 @@ NO_STAGE = 1 << 20
 
 @pytree_dataclass
 class HeldAction:
-    stage: jnp.ndarray      # i32 stage of the state the held action belongs to (NO_STAGE: none)
-    slot: jnp.ndarray       # i32 that state's slot
+    stage: jnp.ndarray  # i32 stage of the state the held action belongs to (NO_STAGE: none)
+    slot: jnp.ndarray  # i32 that state's slot
     primitive: jnp.ndarray  # i32
-    ticks: jnp.ndarray      # i32 ticks it has been held
-    code: jnp.ndarray       # i32 lost code seen on the previous tick
-    limit: jnp.ndarray      # i32 ticks after which it ends (the interval, or its state's longest run)
+    ticks: jnp.ndarray  # i32 ticks it has been held
+    code: jnp.ndarray  # i32 lost code seen on the previous tick
+    limit: jnp.ndarray  # i32 ticks after which it ends (the interval, or its state's longest run)
 
 
 SWITCH_RULES = ("lower_stage", "lower_or_leave", "stage_change", "state_change")
@@ -137,9 +146,9 @@ class Method1Policy(Policy):
     """
 
     ells: E.Ellipsoids
-    actions: jnp.ndarray        # i32[K] primitive of each slot
-    lost_actions: jnp.ndarray   # i32[3**k] primitive of each lost code
-    action_ticks: jnp.ndarray   # i32 the construction interval
+    actions: jnp.ndarray  # i32[K] primitive of each slot
+    lost_actions: jnp.ndarray  # i32[3**k] primitive of each lost code
+    action_ticks: jnp.ndarray  # i32 the construction interval
     slot_ticks: jnp.ndarray = None  # i32[K] longest run among the successes that built each slot
     lost_ticks: jnp.ndarray = None  # i32[3**k] longest successful run of each lost code's primitive
     switch_on: str = static("lower_stage")
@@ -147,9 +156,14 @@ class Method1Policy(Policy):
     overrun: bool = static(False)
 
     def init(self, obs: Obs):
-        return HeldAction(stage=jnp.int32(NO_STAGE), slot=jnp.int32(-1), primitive=jnp.int32(0),
-                          ticks=jnp.int32(self.action_ticks), code=lost_code(obs),
-                          limit=jnp.int32(self.action_ticks))
+        return HeldAction(
+            stage=jnp.int32(NO_STAGE),
+            slot=jnp.int32(-1),
+            primitive=jnp.int32(0),
+            ticks=jnp.int32(self.action_ticks),
+            code=lost_code(obs),
+            limit=jnp.int32(self.action_ticks),
+        )
 
     def compact(self) -> "Method1Policy":
         """The same policy over its active slots only (padded to a power of two), in their
@@ -160,8 +174,11 @@ class Method1Policy(Policy):
         if size >= self.ells.active.shape[0]:
             return self
         order = E.compact_order(self.ells, size)
-        return self.replace(ells=jax.tree.map(lambda a: a[order], self.ells), actions=self.actions[order],
-                            slot_ticks=None if self.slot_ticks is None else self.slot_ticks[order])
+        return self.replace(
+            ells=jax.tree.map(lambda a: a[order], self.ells),
+            actions=self.actions[order],
+            slot_ticks=None if self.slot_ticks is None else self.slot_ticks[order],
+        )
 
     def act(self, carry: HeldAction, obs: Obs, key):
         slot, inside = E.classify(self.ells, obs.x)
@@ -171,7 +188,9 @@ class Method1Policy(Policy):
             arrived = obs.observed & inside & (stage < carry.stage)
         elif self.switch_on == "lower_or_leave":
             delta = E.mahalanobis(self.ells, obs.x)
-            left = (carry.stage != NO_STAGE) & (delta[jnp.maximum(carry.slot, 0)] > self.ells.boundary)
+            left = (carry.stage != NO_STAGE) & (
+                delta[jnp.maximum(carry.slot, 0)] > self.ells.boundary
+            )
             arrived = obs.observed & ((inside & (stage < carry.stage)) | left)
         elif self.switch_on == "stage_change":
             arrived = obs.observed & inside & (stage != carry.stage)
@@ -182,14 +201,21 @@ class Method1Policy(Policy):
         decide = arrived | (carry.ticks >= (carry.limit if self.overrun else self.action_ticks))
         chosen = jnp.where(obs.observed, self.actions[slot], self.lost_actions[code])
         primitive = jnp.where(decide, chosen, carry.primitive).astype(jnp.int32)
-        limit = jnp.maximum(jnp.where(obs.observed, self.slot_ticks[slot], self.lost_ticks[code]), 1) \
-            if self.overrun else jnp.asarray(self.action_ticks, jnp.int32)
+        limit = (
+            jnp.maximum(jnp.where(obs.observed, self.slot_ticks[slot], self.lost_ticks[code]), 1)
+            if self.overrun
+            else jnp.asarray(self.action_ticks, jnp.int32)
+        )
         # A decision outside every state (nearest state's action, or a lost code's) promises no
         # stage: the first state entered then ends it.
-        held = HeldAction(stage=jnp.where(decide, jnp.where(obs.observed & inside, stage, NO_STAGE), carry.stage),
-                          slot=jnp.where(decide, slot, carry.slot),
-                          primitive=primitive, ticks=jnp.where(decide, 1, carry.ticks + 1), code=code,
-                          limit=jnp.where(decide, limit, carry.limit).astype(jnp.int32))
+        held = HeldAction(
+            stage=jnp.where(decide, jnp.where(obs.observed & inside, stage, NO_STAGE), carry.stage),
+            slot=jnp.where(decide, slot, carry.slot),
+            primitive=primitive,
+            ticks=jnp.where(decide, 1, carry.ticks + 1),
+            code=code,
+            limit=jnp.where(decide, limit, carry.limit).astype(jnp.int32),
+        )
         return primitive, held
 
     def state_of(self, obs: Obs):
@@ -201,8 +227,9 @@ class Method1Policy(Policy):
         """The states a decision can be taken in (host-side): the active slots, then K + each
         lost code (code 0, everything in view, is not a lost view)."""
         K = self.ells.active.shape[0]
-        return [int(j) for j in np.flatnonzero(np.asarray(self.ells.active))] + \
-            list(range(K + 1, K + self.lost_actions.shape[0]))
+        return [int(j) for j in np.flatnonzero(np.asarray(self.ells.active))] + list(
+            range(K + 1, K + self.lost_actions.shape[0])
+        )
 
     def action_of(self, state) -> int:
         """The primitive chosen in `state` (a `state_of` index; host-side)."""
@@ -213,7 +240,9 @@ class Method1Policy(Policy):
         """The same policy with `state`'s primitive set to `primitive` (jittable, both traced)."""
         K = self.ells.active.shape[0]
         actions = jnp.where(jnp.arange(K) == state, primitive, self.actions)
-        lost = jnp.where(jnp.arange(self.lost_actions.shape[0]) == state - K, primitive, self.lost_actions)
+        lost = jnp.where(
+            jnp.arange(self.lost_actions.shape[0]) == state - K, primitive, self.lost_actions
+        )
         return self.replace(actions=actions.astype(jnp.int32), lost_actions=lost.astype(jnp.int32))
 
 
@@ -224,8 +253,11 @@ def in_zone(obs: Obs, ells: E.Ellipsoids):
 
 def _slot_layout(config: Method1Config, num_primitives: int):
     slots = config.max_stages * num_primitives
-    return slots, np.repeat(np.arange(1, config.max_stages + 1), num_primitives), \
-        np.tile(np.arange(num_primitives), config.max_stages)
+    return (
+        slots,
+        np.repeat(np.arange(1, config.max_stages + 1), num_primitives),
+        np.tile(np.arange(num_primitives), config.max_stages),
+    )
 
 
 def init_build(scene: Scene, config: Method1Config) -> BuildState:
@@ -237,7 +269,9 @@ def init_build(scene: Scene, config: Method1Config) -> BuildState:
         stage_points=jnp.zeros((config.max_stages, scene.num_primitives), jnp.int32),
         coverage=jnp.zeros(config.max_stages, jnp.float32),
         slot_ticks=jnp.zeros(slots, jnp.int32),
-        num_stages=jnp.int32(0), finished=jnp.bool_(False))
+        num_stages=jnp.int32(0),
+        finished=jnp.bool_(False),
+    )
 
 
 def coverage_sample(scene: Scene, params, config: Method1Config, key):
@@ -266,17 +300,34 @@ def _shrink(mean, cov, whiten, ok, x, prims, tried, success, config: Method1Conf
     bound = m + 2.0
 
     def one(a, mu, w):
-        delta = jnp.sum(((x - mu) @ w.T) ** 2, axis=-1)   # Delta = |W (x - mu)|^2, as E.mahalanobis
-        return precision_radius(delta, tried & (prims == a), success, bound, config.min_precision,
-                                config.min_points)
+        delta = jnp.sum(((x - mu) @ w.T) ** 2, axis=-1)  # Delta = |W (x - mu)|^2, as E.mahalanobis
+        return precision_radius(
+            delta, tried & (prims == a), success, bound, config.min_precision, config.min_points
+        )
 
     r = jax.vmap(one)(jnp.arange(mean.shape[0]), mean, whiten)
     factor = jnp.where(r > 0, r / bound, 1.0)
-    return (mean, cov * factor[:, None, None], whiten / jnp.sqrt(factor)[:, None, None], ok & (r > 0))
+    return (
+        mean,
+        cov * factor[:, None, None],
+        whiten / jnp.sqrt(factor)[:, None, None],
+        ok & (r > 0),
+    )
 
 
-def _add_stage(bs: BuildState, config: Method1Config, scale, x, prims, success, dest, ticks, cover_x,
-               run_ticks=None, tried=None):
+def _add_stage(
+    bs: BuildState,
+    config: Method1Config,
+    scale,
+    x,
+    prims,
+    success,
+    dest,
+    ticks,
+    cover_x,
+    run_ticks=None,
+    tried=None,
+):
     """Fit one ellipsoid per primitive to the successful start vectors; update everything.
 
     `dest`: the slot each success arrived in (the slot count stands for the goal).
@@ -298,9 +349,12 @@ def _add_stage(bs: BuildState, config: Method1Config, scale, x, prims, success, 
         cov=jax.lax.dynamic_update_slice(bs.ells.cov, cov, (base, 0, 0)),
         whiten=jax.lax.dynamic_update_slice(bs.ells.whiten, whiten, (base, 0, 0)),
         active=jax.lax.dynamic_update_slice(bs.ells.active, ok, (base,)),
-        rank=bs.ells.rank)
+        rank=bs.ells.rank,
+    )
     run_ticks = jnp.ones_like(prims) if run_ticks is None else run_ticks
-    longest = jax.vmap(lambda a: jnp.max(jnp.where(success & (prims == a), run_ticks, 0)))(jnp.arange(A))
+    longest = jax.vmap(lambda a: jnp.max(jnp.where(success & (prims == a), run_ticks, 0)))(
+        jnp.arange(A)
+    )
     slot_ticks = jax.lax.dynamic_update_slice(bs.slot_ticks, longest.astype(jnp.int32), (base,))
     added = jnp.any(ok)
     # Transition graph: where the successes of each new state arrived.
@@ -318,11 +372,16 @@ def _add_stage(bs: BuildState, config: Method1Config, scale, x, prims, success, 
         coverage=bs.coverage.at[k].set(jnp.where(record & added, cover, bs.coverage[k])),
         slot_ticks=jnp.where(added, slot_ticks, bs.slot_ticks),
         num_stages=bs.num_stages + (record & added).astype(jnp.int32),
-        finished=bs.finished | ~added | (cover >= config.coverage_threshold)
-        | (bs.num_stages + 1 >= config.max_stages))
+        finished=bs.finished
+        | ~added
+        | (cover >= config.coverage_threshold)
+        | (bs.num_stages + 1 >= config.max_stages),
+    )
 
 
-def _added_states(before: BuildState, after: BuildState, config: Method1Config, num_primitives: int):
+def _added_states(
+    before: BuildState, after: BuildState, config: Method1Config, num_primitives: int
+):
     """(first slot, ellipsoids) of the stage `_add_stage` just filled; inactive if it added none."""
     base = jnp.minimum(before.num_stages, config.max_stages - 1) * num_primitives
     new = jax.tree.map(lambda a: jax.lax.dynamic_slice_in_dim(a, base, num_primitives), after.ells)
@@ -338,14 +397,33 @@ def make_stage(scene: Scene, params, config: Method1Config):
         order = jnp.arange(bs.ells.active.shape[0], dtype=jnp.int32) if order is None else order
         zone = jax.tree.map(lambda a: a[order], bs.ells)
         limit = jnp.where(bs.finished, 0, config.action_ticks)
-        res, prims, keep = random_rollouts(scene, params, key, config.rollouts_per_stage, limit,
-                                           stop_fn=in_zone, stop_args=zone, start_filter=in_zone)
+        res, prims, keep = random_rollouts(
+            scene,
+            params,
+            key,
+            config.rollouts_per_stage,
+            limit,
+            stop_fn=in_zone,
+            stop_args=zone,
+            start_filter=in_zone,
+        )
         success = res.success & keep & res.start_obs.observed & ~bs.finished
         end_local, _ = E.classify_batch(zone, res.final.obs.x)
         dest = jnp.where(res.outcome == REACHED, order[end_local], bs.ells.active.shape[0])
         tried = keep & res.start_obs.observed & ~bs.finished
-        return _add_stage(bs, config, scale, res.start_obs.x, prims, success, dest, jnp.sum(res.ticks), cover_x,
-                          run_ticks=res.ticks, tried=tried)
+        return _add_stage(
+            bs,
+            config,
+            scale,
+            res.start_obs.x,
+            prims,
+            success,
+            dest,
+            jnp.sum(res.ticks),
+            cover_x,
+            run_ticks=res.ticks,
+            tried=tried,
+        )
 
     return stage
 
@@ -354,28 +432,37 @@ def make_stage(scene: Scene, params, config: Method1Config):
 class Transitions:
     """One-tick transitions (x, a, x') from the states an exploration run visited."""
 
-    x: jnp.ndarray            # f32[N, m] start vector
-    prim: jnp.ndarray         # i32[N] the primitive taken for one tick
-    x_next: jnp.ndarray       # f32[N, m]
-    valid: jnp.ndarray        # bool[N] start running with ball and goal observed
+    x: jnp.ndarray  # f32[N, m] start vector
+    prim: jnp.ndarray  # i32[N] the primitive taken for one tick
+    x_next: jnp.ndarray  # f32[N, m]
+    valid: jnp.ndarray  # bool[N] start running with ball and goal observed
     next_observed: jnp.ndarray
-    goal: jnp.ndarray         # bool[N] the tick scored
-    start_in: jnp.ndarray     # bool[N] start already inside a state
-    next_slot: jnp.ndarray    # i32[N] slot owning x' (-1: none yet)
+    goal: jnp.ndarray  # bool[N] the tick scored
+    start_in: jnp.ndarray  # bool[N] start already inside a state
+    next_slot: jnp.ndarray  # i32[N] slot owning x' (-1: none yet)
 
 
 def collect_transitions(scene: Scene, params, config: Method1Config, key):
     """Explore (random primitives, each repeated), then one random primitive for one tick from
     every visited state. Returns (Transitions, ticks simulated)."""
     k_explore, k_prim = jax.random.split(key)
-    pool, explore_ticks = explore(scene, params, k_explore, config.explore_envs, config.explore_ticks)
+    pool, explore_ticks = explore(
+        scene, params, k_explore, config.explore_envs, config.explore_ticks
+    )
     n = pool.t.shape[0]
     prims = jax.random.randint(k_prim, (n,), 0, scene.num_primitives)
     nxt = scene.step_batch(pool, prims, params)
     valid = (pool.event == RUNNING) & pool.obs.observed
-    data = Transitions(x=pool.obs.x, prim=prims, x_next=nxt.obs.x, valid=valid,
-                       next_observed=nxt.obs.observed, goal=nxt.event == GOAL,
-                       start_in=jnp.zeros(n, bool), next_slot=jnp.full(n, -1, jnp.int32))
+    data = Transitions(
+        x=pool.obs.x,
+        prim=prims,
+        x_next=nxt.obs.x,
+        valid=valid,
+        next_observed=nxt.obs.observed,
+        goal=nxt.event == GOAL,
+        start_in=jnp.zeros(n, bool),
+        next_slot=jnp.full(n, -1, jnp.int32),
+    )
     return data, explore_ticks + jnp.sum(pool.event == RUNNING)
 
 
@@ -393,13 +480,25 @@ def make_transition_stage(scene: Scene, params, config: Method1Config):
         slots = bs.ells.active.shape[0]
         success = data.valid & ~data.start_in & (data.goal | (data.next_slot >= 0)) & ~bs.finished
         dest = jnp.where(data.goal, slots, data.next_slot)
-        out = _add_stage(bs, config, scale, data.x, data.prim, success, dest, jnp.int32(0), cover_x,
-                         tried=data.valid & ~data.start_in & ~bs.finished)
+        out = _add_stage(
+            bs,
+            config,
+            scale,
+            data.x,
+            data.prim,
+            success,
+            dest,
+            jnp.int32(0),
+            cover_x,
+            tried=data.valid & ~data.start_in & ~bs.finished,
+        )
         base, new = _added_states(bs, out, config, A)
         local, inside = E.classify_batch(new, data.x_next)
         fresh = (data.next_slot < 0) & inside & data.next_observed
-        data = data.replace(start_in=data.start_in | E.inside_any_batch(new, data.x),
-                            next_slot=jnp.where(fresh, base + local, data.next_slot))
+        data = data.replace(
+            start_in=data.start_in | E.inside_any_batch(new, data.x),
+            next_slot=jnp.where(fresh, base + local, data.next_slot),
+        )
         return out, data
 
     return stage
@@ -416,12 +515,12 @@ class MotionLog:
     `action_ticks` later, before the run ended.
     """
 
-    x: jnp.ndarray          # f32[R, T1, m]
-    observed: jnp.ndarray   # bool[R, T1] ball and goal in view
-    running: jnp.ndarray    # bool[R, T1] no event yet: a vector the robot really sampled
-    scored: jnp.ndarray     # bool[R, T1] the run scored on this tick
-    code: jnp.ndarray       # i32[R, T1] lost code
-    prim: jnp.ndarray       # i32[R] the run's primitive
+    x: jnp.ndarray  # f32[R, T1, m]
+    observed: jnp.ndarray  # bool[R, T1] ball and goal in view
+    running: jnp.ndarray  # bool[R, T1] no event yet: a vector the robot really sampled
+    scored: jnp.ndarray  # bool[R, T1] the run scored on this tick
+    code: jnp.ndarray  # i32[R, T1] lost code
+    prim: jnp.ndarray  # i32[R] the run's primitive
 
     @property
     def num_vectors(self):
@@ -436,6 +535,7 @@ class MotionLog:
 
 def record_motion(scene: Scene, params, key, num_runs: int, num_ticks: int) -> MotionLog:
     """Log `num_runs` random-primitive runs of `num_ticks` ticks (jittable)."""
+
     def keep(s):
         return (s.obs.x, s.obs.observed, s.event, jax.vmap(lost_code)(s.obs))
 
@@ -443,10 +543,14 @@ def record_motion(scene: Scene, params, key, num_runs: int, num_ticks: int) -> M
     x, observed, event, code = (jnp.concatenate([a[None], b]) for a, b in zip(start, visited))
     running = event == RUNNING
     scored = (event == GOAL) & jnp.concatenate([jnp.zeros_like(running[:1]), running[:-1]])
-    return MotionLog(*(jnp.swapaxes(a, 0, 1) for a in (x, observed, running, scored, code)), prim=prim)
+    return MotionLog(
+        *(jnp.swapaxes(a, 0, 1) for a in (x, observed, running, scored, code)), prim=prim
+    )
 
 
-def record_vectors(scene: Scene, params, key, num_vectors: int, num_ticks: int, chunk: int = 256) -> MotionLog:
+def record_vectors(
+    scene: Scene, params, key, num_vectors: int, num_ticks: int, chunk: int = 256
+) -> MotionLog:
     """Log runs (`chunk` at a time) until about `num_vectors` vectors: the fewest whole runs
     that sample at least that many."""
     check_batch_size("num_vectors", num_vectors)
@@ -496,9 +600,19 @@ def make_log_stage(scene: Scene, config: Method1Config):
         success = start & (dist <= config.action_ticks) & ~bs.finished
         prims = jnp.broadcast_to(log.prim[:, None], owner.shape)
         flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
-        out = _add_stage(bs, config, scale, flat(log.x), flat(prims), flat(success),
-                         flat(jnp.where(dest < 0, slots, dest)), jnp.int32(0), cover_x,
-                         run_ticks=flat(jnp.minimum(dist, config.action_ticks)), tried=flat(start & ~bs.finished))
+        out = _add_stage(
+            bs,
+            config,
+            scale,
+            flat(log.x),
+            flat(prims),
+            flat(success),
+            flat(jnp.where(dest < 0, slots, dest)),
+            jnp.int32(0),
+            cover_x,
+            run_ticks=flat(jnp.minimum(dist, config.action_ticks)),
+            tried=flat(start & ~bs.finished),
+        )
         base, new = _added_states(bs, out, config, A)
         local, inside = E.classify_batch(new, flat(log.x))
         fresh = (owner < 0) & (inside & flat(log.observed & log.running)).reshape(owner.shape)
@@ -512,14 +626,21 @@ def log_lost_actions(scene: Scene, config: Method1Config, log: MotionLog, owner)
     dist, _ = first_arrival(log, owner)
     tried = log.running & ~log.observed
     prims = jnp.broadcast_to(log.prim[:, None], owner.shape)
-    actions, wins, tries, longest = lost_choice(log.code.ravel(), prims.ravel(), tried.ravel(),
-                                                (dist <= config.action_ticks).ravel(),
-                                                num_lost_codes(scene.num_objects), scene.num_primitives,
-                                                jnp.minimum(dist, config.action_ticks).ravel())
+    actions, wins, tries, longest = lost_choice(
+        log.code.ravel(),
+        prims.ravel(),
+        tried.ravel(),
+        (dist <= config.action_ticks).ravel(),
+        num_lost_codes(scene.num_objects),
+        scene.num_primitives,
+        jnp.minimum(dist, config.action_ticks).ravel(),
+    )
     return actions, wins, tries, jnp.int32(0), longest
 
 
-def build_from_log(scene: Scene, config: Method1Config, log: MotionLog, progress: bool = True) -> Method1Result:
+def build_from_log(
+    scene: Scene, config: Method1Config, log: MotionLog, progress: bool = True
+) -> Method1Result:
     """Construct the state space offline from logged motion (the paper's real-robot method 1).
 
     Coverage is measured on the log's own observed vectors; search time is the log's ticks.
@@ -533,8 +654,13 @@ def build_from_log(scene: Scene, config: Method1Config, log: MotionLog, progress
     bs = init_build(scene, config)
     owner = jnp.full(log.running.shape, -1, jnp.int32)
     stage = jax.jit(make_log_stage(scene, config))
-    bar = tqdm(total=config.max_stages, desc="method 1 from the log", unit="stage", disable=not progress,
-               leave=False)
+    bar = tqdm(
+        total=config.max_stages,
+        desc="method 1 from the log",
+        unit="stage",
+        disable=not progress,
+        leave=False,
+    )
     for _ in range(config.max_stages):
         bs, owner = stage(bs, log, owner, cover_x)
         bar.update(1)
@@ -559,11 +685,21 @@ def make_lost_actions(scene: Scene, params, config: Method1Config):
         def is_observed(obs, _):
             return obs.observed
 
-        res, prims, keep = random_rollouts(scene, params, key, config.lost_rollouts, config.action_ticks,
-                                           stop_fn=in_zone, stop_args=ells, observed=False,
-                                           start_filter=is_observed)
+        res, prims, keep = random_rollouts(
+            scene,
+            params,
+            key,
+            config.lost_rollouts,
+            config.action_ticks,
+            stop_fn=in_zone,
+            stop_args=ells,
+            observed=False,
+            start_filter=is_observed,
+        )
         code = jax.vmap(lost_code)(res.start_obs)
-        actions, wins, tries, longest = lost_choice(code, prims, keep, res.success, codes, A, res.ticks)
+        actions, wins, tries, longest = lost_choice(
+            code, prims, keep, res.success, codes, A, res.ticks
+        )
         return actions, wins, tries, jnp.sum(res.ticks), longest
 
     return lost
@@ -576,12 +712,16 @@ def lost_choice(code, prims, tried, success, num_codes: int, num_primitives: int
     A = num_primitives
     idx = code * A + prims
     tries = jax.ops.segment_sum(tried.astype(jnp.int32), idx, num_codes * A).reshape(num_codes, A)
-    wins = jax.ops.segment_sum((tried & success).astype(jnp.int32), idx, num_codes * A).reshape(num_codes, A)
+    wins = jax.ops.segment_sum((tried & success).astype(jnp.int32), idx, num_codes * A).reshape(
+        num_codes, A
+    )
     rate = wins / jnp.maximum(tries, 1)
     overall = jnp.argmax(jnp.sum(wins, 0) / jnp.maximum(jnp.sum(tries, 0), 1))
     actions = jnp.where(jnp.sum(wins, 1) > 0, jnp.argmax(rate, 1), overall).astype(jnp.int32)
     ticks = jnp.ones_like(code) if run_ticks is None else run_ticks
-    longest = jax.ops.segment_max(jnp.where(tried & success, ticks, 0), idx, num_codes * A).reshape(num_codes, A)
+    longest = jax.ops.segment_max(jnp.where(tried & success, ticks, 0), idx, num_codes * A).reshape(
+        num_codes, A
+    )
     longest = jnp.maximum(longest, 0)[jnp.arange(num_codes), actions].astype(jnp.int32)
     return actions, wins, tries, longest
 
@@ -599,12 +739,25 @@ class Method1Result:
 def _finish(scene, config, bs: BuildState, lost_out, explore_ticks=0) -> Method1Result:
     _, _, slot_action = _slot_layout(config, scene.num_primitives)
     lost_actions, wins, tries, lticks, longest = lost_out
-    policy = Method1Policy(ells=bs.ells, actions=jnp.asarray(slot_action, jnp.int32), lost_actions=lost_actions,
-                           action_ticks=jnp.asarray(config.action_ticks, jnp.int32),
-                           slot_ticks=bs.slot_ticks, lost_ticks=longest,
-                           switch_on=config.switch_on, lost_switch=config.lost_switch, overrun=config.overrun)
-    return Method1Result(build=bs, policy=policy, lost_wins=wins, lost_tries=tries, lost_ticks=lticks,
-                         explore_ticks=jnp.asarray(explore_ticks, jnp.int32))
+    policy = Method1Policy(
+        ells=bs.ells,
+        actions=jnp.asarray(slot_action, jnp.int32),
+        lost_actions=lost_actions,
+        action_ticks=jnp.asarray(config.action_ticks, jnp.int32),
+        slot_ticks=bs.slot_ticks,
+        lost_ticks=longest,
+        switch_on=config.switch_on,
+        lost_switch=config.lost_switch,
+        overrun=config.overrun,
+    )
+    return Method1Result(
+        build=bs,
+        policy=policy,
+        lost_wins=wins,
+        lost_tries=tries,
+        lost_ticks=lticks,
+        explore_ticks=jnp.asarray(explore_ticks, jnp.int32),
+    )
 
 
 def build(scene: Scene, params, config: Method1Config, key, progress: bool = True) -> Method1Result:
@@ -617,23 +770,35 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
     bs = init_build(scene, config)
     data, explore_ticks = None, 0
     if config.explore_envs:
-        data, explore_ticks = jax.jit(lambda k: collect_transitions(scene, params, config, k))(k_explore)
+        data, explore_ticks = jax.jit(lambda k: collect_transitions(scene, params, config, k))(
+            k_explore
+        )
         stage = jax.jit(make_transition_stage(scene, params, config))
     else:
         stage = jax.jit(make_stage(scene, params, config))
-    bar = tqdm(total=config.max_stages, desc=f"method 1 ({config.action_ticks}-tick actions)",
-               unit="stage", disable=not progress, leave=False)
+    bar = tqdm(
+        total=config.max_stages,
+        desc=f"method 1 ({config.action_ticks}-tick actions)",
+        unit="stage",
+        disable=not progress,
+        leave=False,
+    )
     for k in jax.random.split(k_stages, config.max_stages):
         if data is not None:
             bs, data = stage(bs, data, cover_x)
         else:
             bs = stage(bs, k, cover_x, E.compact_order(bs.ells, E.compact_size(bs.ells)))
         bar.update(1)
-        bar.set_postfix(states=int(bs.ells.active.sum()), coverage=f"{float(bs.coverage[max(int(bs.num_stages) - 1, 0)]):.3f}")
+        bar.set_postfix(
+            states=int(bs.ells.active.sum()),
+            coverage=f"{float(bs.coverage[max(int(bs.num_stages) - 1, 0)]):.3f}",
+        )
         if bool(bs.finished):
             break
     bar.close()
-    lost_out = jax.jit(make_lost_actions(scene, params, config))(E.compact(bs.ells, E.compact_size(bs.ells)), k_lost)
+    lost_out = jax.jit(make_lost_actions(scene, params, config))(
+        E.compact(bs.ells, E.compact_size(bs.ells)), k_lost
+    )
     return _finish(scene, config, bs, lost_out, explore_ticks)
 
 
@@ -651,18 +816,36 @@ class Method1QPolicy(Policy):
         return fresh_hold()
 
     def act(self, carry, obs: Obs, key):
-        return hold_until_state_changes(carry, self.states.state_of(obs), lambda s: jnp.argmax(self.q[s]))
+        return hold_until_state_changes(
+            carry, self.states.state_of(obs), lambda s: jnp.argmax(self.q[s])
+        )
 
 
-def learn_actions(scene: Scene, params, states: Method1Policy, config: QL.QConfig, key, validate,
-                  progress: bool = True):
+def learn_actions(
+    scene: Scene,
+    params,
+    states: Method1Policy,
+    config: QL.QConfig,
+    key,
+    validate,
+    progress: bool = True,
+):
     """Q-learn the map from method 1's states to primitives (Table 1's tabular learner).
 
     `states`: a built (compact) policy whose `state_of` gives the states; `validate(policy)`
     scores a greedy policy on held-out starts. Returns (Method1QPolicy, the learner's log)."""
     num_states = states.ells.active.shape[0] + num_lost_codes(scene.num_objects)
-    q, log = QL.train(scene, params, states.state_of, num_states, lambda q: Method1QPolicy(states=states, q=q),
-                      config, key, validate, progress)
+    q, log = QL.train(
+        scene,
+        params,
+        states.state_of,
+        num_states,
+        lambda q: Method1QPolicy(states=states, q=q),
+        config,
+        key,
+        validate,
+        progress,
+    )
     return Method1QPolicy(states=states, q=q), log
 
 
@@ -676,8 +859,11 @@ def make_build(scene: Scene, params, config: Method1Config):
     def build_fn(key):
         k_cover, k_stages, k_lost, _ = jax.random.split(key, 4)
         cover_x = coverage_sample(scene, params, config, k_cover)
-        bs, _ = jax.lax.scan(lambda b, k: (stage(b, k, cover_x), None), init_build(scene, config),
-                             jax.random.split(k_stages, config.max_stages))
+        bs, _ = jax.lax.scan(
+            lambda b, k: (stage(b, k, cover_x), None),
+            init_build(scene, config),
+            jax.random.split(k_stages, config.max_stages),
+        )
         return _finish(scene, config, bs, lost(bs.ells, k_lost))
 
     return build_fn
@@ -699,12 +885,20 @@ def summary(scene: Scene, config: Method1Config, result: Method1Result) -> dict[
             if count:
                 key = "goal" if dest == slots else f"stage_{slot_stage[dest]}"
                 to_stage[key] = to_stage.get(key, 0) + int(count)
-        states.append({"slot": int(j), "stage": int(slot_stage[j]),
-                       "action": scene.primitive_names[slot_action[j]],
-                       "mean": np.asarray(bs.ells.mean[j]).tolist(), "cov": np.asarray(bs.ells.cov[j]).tolist(),
-                       "leads_to": to_stage})
-    per_stage = [int(active[s * scene.num_primitives:(s + 1) * scene.num_primitives].sum())
-                 for s in range(n_stages)]
+        states.append(
+            {
+                "slot": int(j),
+                "stage": int(slot_stage[j]),
+                "action": scene.primitive_names[slot_action[j]],
+                "mean": np.asarray(bs.ells.mean[j]).tolist(),
+                "cov": np.asarray(bs.ells.cov[j]).tolist(),
+                "leads_to": to_stage,
+            }
+        )
+    per_stage = [
+        int(active[s * scene.num_primitives : (s + 1) * scene.num_primitives].sum())
+        for s in range(n_stages)
+    ]
     build_ticks = int(np.asarray(bs.stage_ticks, np.int64).sum())
     lost_ticks = int(result.lost_ticks)
     explore_ticks = int(result.explore_ticks)
@@ -715,7 +909,7 @@ def summary(scene: Scene, config: Method1Config, result: Method1Result) -> dict[
         "coverage": float(np.asarray(bs.coverage)[n_stages - 1]) if n_stages else 0.0,
         "search_ticks": build_ticks + lost_ticks + explore_ticks,
         "explore_ticks": explore_ticks,
-        "build_ticks_per_stage": [int(t) for t in np.asarray(bs.stage_ticks)[:max(n_stages, 1)]],
+        "build_ticks_per_stage": [int(t) for t in np.asarray(bs.stage_ticks)[: max(n_stages, 1)]],
         "lost_search_ticks": lost_ticks,
         "stored_vectors_per_stage": np.asarray(bs.stage_points)[:n_stages].tolist(),
         "lost_actions": [scene.primitive_names[a] for a in np.asarray(result.policy.lost_actions)],

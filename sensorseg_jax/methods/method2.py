@@ -22,13 +22,14 @@ carry Q over to the new states. The open readings (reward, failure value, initia
 ties, action set, settle ticks, outcome label, camera) are `Method2Config` fields; what
 each alternative measured is in docs/results.md ("Method 2's readings, measured").
 """
+
 from __future__ import annotations
 
 from typing import Callable, NamedTuple
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from sensorseg_jax.learning.policy import Policy
 from sensorseg_jax.methods import local_models as lm
@@ -54,23 +55,25 @@ class CapacityError(RuntimeError):
 class Method2Config:
     """Hyper-parameters. Array fields can be swept with vmap; static ones fix shapes."""
 
-    eps: float = 0.2              # merge radius, normalised units (a fifth of a feature range)
-    beta: float = 0.2             # running-mean rate of the merge rule
-    lost_value: float = 2.0       # |constant| given to the features of an object out of view
+    eps: float = 0.2  # merge radius, normalised units (a fifth of a feature range)
+    beta: float = 0.2  # running-mean rate of the merge rule
+    lost_value: float = 2.0  # |constant| given to the features of an object out of view
     split: lm.SplitRule = lm.SplitRule()
-    alpha: float = 0.25           # Q-learning rate
-    gamma: float = 0.9            # discount (docs/results.md: measured against 0.95 and 0.99)
-    explore: float = 0.1          # random action 10 % of the time
+    alpha: float = 0.25  # Q-learning rate
+    gamma: float = 0.9  # discount (docs/results.md: measured against 0.95 and 0.99)
+    explore: float = 0.1  # random action 10 % of the time
     reward_goal: float = 1.0
-    reward_step: float = -0.1     # the paper's "-0.1 otherwise"; where it is paid: `reward_on`
+    reward_step: float = -0.1  # the paper's "-0.1 otherwise"; where it is paid: `reward_on`
     reward_on: str = static("action")  # "action" | "failure" | "failure_timeout" (docs/results.md)
     failure_value: str = static("forever")  # "forever": -0.1 / (1 - gamma); "once": -0.1
-    outcome_label: str = static("action")  # policy B's "result": "action" | "trial" | "value" (docs/results.md)
-    max_action_ticks: int = 60    # an action that has not left its state by then ends (~2 s)
+    outcome_label: str = static(
+        "action"
+    )  # policy B's "result": "action" | "trial" | "value" (docs/results.md)
+    max_action_ticks: int = 60  # an action that has not left its state by then ends (~2 s)
     tie_break: str = static("random")  # equal Q: "random" action, or the "first" in index order
     q_init: str = static("otherwise")  # Q before any update: -0.1 / (1 - gamma) ("otherwise"), or 0
-    replan: bool = True           # Eq. (3) every tick; False: once per action, then repeated
-    settle_ticks: int = 0         # a datum needs its primitive on this many ticks before as well
+    replan: bool = True  # Eq. (3) every tick; False: once per action, then repeated
+    settle_ticks: int = 0  # a datum needs its primitive on this many ticks before as well
     data_capacity: int = static(6144)
     region_capacity: int = static(64)
     num_trials: int = static(1110)
@@ -86,9 +89,13 @@ class Method2Config:
         if self.reward_on not in REWARD_ON:
             raise ParamError(f"reward_on={self.reward_on!r} must be one of {REWARD_ON}")
         if self.failure_value not in FAILURE_VALUES:
-            raise ParamError(f"failure_value={self.failure_value!r} must be one of {FAILURE_VALUES}")
+            raise ParamError(
+                f"failure_value={self.failure_value!r} must be one of {FAILURE_VALUES}"
+            )
         if self.outcome_label not in OUTCOME_LABELS:
-            raise ParamError(f"outcome_label={self.outcome_label!r} must be one of {OUTCOME_LABELS}")
+            raise ParamError(
+                f"outcome_label={self.outcome_label!r} must be one of {OUTCOME_LABELS}"
+            )
         if self.q_init not in Q_INITS:
             raise ParamError(f"q_init={self.q_init!r} must be one of {Q_INITS}")
         if self.tie_break not in TIE_BREAKS:
@@ -97,11 +104,21 @@ class Method2Config:
             raise ParamError(f"on_full={self.on_full!r} must be one of {ON_FULL}")
         if np.any(np.asarray(self.settle_ticks) < 0):
             raise ParamError(f"settle_ticks={self.settle_ticks} must be >= 0")
-        for name in ("data_capacity", "region_capacity", "num_trials", "max_splits", "kmeans_iters"):
+        for name in (
+            "data_capacity",
+            "region_capacity",
+            "num_trials",
+            "max_splits",
+            "kmeans_iters",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ParamError(f"{name}={getattr(self, name)} must be >= 1")
-        for name, lo, hi in (("beta", 0.0, 1.0), ("explore", 0.0, 1.0), ("gamma", 0.0, 1.0),
-                             ("alpha", 0.0, 1.0)):
+        for name, lo, hi in (
+            ("beta", 0.0, 1.0),
+            ("explore", 0.0, 1.0),
+            ("gamma", 0.0, 1.0),
+            ("alpha", 0.0, 1.0),
+        ):
             v = np.asarray(getattr(self, name))
             if np.any(v < lo) or np.any(v > hi):
                 raise ParamError(f"{name}={v} must be in [{lo}, {hi}]")
@@ -112,6 +129,7 @@ class Method2Config:
 
 # --- sensing ---------------------------------------------------------------------------
 
+
 def feature_objects(scene: Scene) -> np.ndarray:
     """Which object (index into Obs.visible) each feature belongs to."""
     objs = getattr(scene, "feature_objects", None)
@@ -121,8 +139,10 @@ def feature_objects(scene: Scene) -> np.ndarray:
         return np.zeros(scene.obs_dim, np.int32)
     if scene.num_objects == 2 and scene.obs_dim == 5:  # the soccer camera: ball x1, x2; goal x3..x5
         return np.array([0, 0, 1, 1, 1], np.int32)
-    raise ParamError(f"scene {scene.name!r}: cannot tell which of its {scene.num_objects} objects each "
-                     f"of its {scene.obs_dim} features belongs to; give it a `feature_objects` attribute")
+    raise ParamError(
+        f"scene {scene.name!r}: cannot tell which of its {scene.num_objects} objects each "
+        f"of its {scene.obs_dim} features belongs to; give it a `feature_objects` attribute"
+    )
 
 
 def encode(obs: Obs, scale, objects, lost_value):
@@ -144,8 +164,18 @@ def same_visibility(a: Obs, b: Obs):
 # towards the mean sensor vector seen just before the goals so far). `action_set` picks
 # which are offered (module docstring, step 4; measured in docs/results.md).
 
-def action_mask(action_set: str, targets, target_ok, r, z, observed, goal_seen, num_primitives: int,
-                num_neighbours: int = 0):
+
+def action_mask(
+    action_set: str,
+    targets,
+    target_ok,
+    r,
+    z,
+    observed,
+    goal_seen,
+    num_primitives: int,
+    num_neighbours: int = 0,
+):
     """Bool mask over the R + M + 1 actions at state r, sensor vector z."""
     R, M = target_ok.shape[0], num_primitives
     if action_set not in ACTION_SETS:
@@ -194,9 +224,14 @@ def epsilon_greedy(q, mask, key, explore, tie_break: str = "random"):
 
 # --- Q reuse, Eqs. (4) and (5) ------------------------------------------------------------
 
+
 def transition_matrix(old_region, new_region, valid, num_regions: int):
     """T[j, i]: number of representatives classified into new state i from old state j."""
-    return jnp.zeros((num_regions, num_regions)).at[old_region, new_region].add(valid.astype(jnp.float32))
+    return (
+        jnp.zeros((num_regions, num_regions))
+        .at[old_region, new_region]
+        .add(valid.astype(jnp.float32))
+    )
 
 
 def reuse_weights(T):
@@ -233,18 +268,19 @@ def region_targets(data: lm.DataSet, num_regions, region_capacity: int):
 
 # --- the learner -------------------------------------------------------------------------
 
+
 @pytree_dataclass
 class Learner:
     data: lm.DataSet
-    num_regions: jnp.ndarray   # i32
+    num_regions: jnp.ndarray  # i32
     models: lm.LocalModels
-    targets: jnp.ndarray       # f32[R, d] s_d of each state
-    target_ok: jnp.ndarray     # bool[R]
-    goal_view: jnp.ndarray     # f32[d] mean observed sensor vector on the tick before a goal
-    goal_count: jnp.ndarray    # f32 goals behind goal_view
-    Q: jnp.ndarray             # f32[R, R + M + 1]
-    action_id: jnp.ndarray     # i32 actions so far (tags data for policy B)
-    refused_at: jnp.ndarray    # f32[R, M] see local_models.segment
+    targets: jnp.ndarray  # f32[R, d] s_d of each state
+    target_ok: jnp.ndarray  # bool[R]
+    goal_view: jnp.ndarray  # f32[d] mean observed sensor vector on the tick before a goal
+    goal_count: jnp.ndarray  # f32 goals behind goal_view
+    Q: jnp.ndarray  # f32[R, R + M + 1]
+    action_id: jnp.ndarray  # i32 actions so far (tags data for policy B)
+    refused_at: jnp.ndarray  # f32[R, M] see local_models.segment
 
 
 @pytree_dataclass
@@ -252,14 +288,14 @@ class TrialMetrics:
     success: jnp.ndarray
     ticks: jnp.ndarray
     event: jnp.ndarray
-    num_states: jnp.ndarray            # regions after this trial's segmentation
-    num_observed_states: jnp.ndarray   # of which ball and goal in view
+    num_states: jnp.ndarray  # regions after this trial's segmentation
+    num_observed_states: jnp.ndarray  # of which ball and goal in view
     num_data: jnp.ndarray
     splits_a: jnp.ndarray
     splits_b: jnp.ndarray
     refused: jnp.ndarray
-    capacity_hit: jnp.ndarray          # a split was wanted with the region capacity full
-    data_overflow: jnp.ndarray         # cumulative observations under the eviction rule
+    capacity_hit: jnp.ndarray  # a split was wanted with the region capacity full
+    data_overflow: jnp.ndarray  # cumulative observations under the eviction rule
 
 
 def num_actions(config: Method2Config, num_primitives: int) -> int:
@@ -275,13 +311,18 @@ def initial_q(cfg: Method2Config):
 def init_learner(config: Method2Config, dim: int, num_primitives: int) -> Learner:
     R, M = config.region_capacity, num_primitives
     data = lm.empty_data(config.data_capacity, dim)
-    return Learner(data=data, num_regions=jnp.int32(1),
-                   models=lm.fit_models(data, R, M, config.split.ridge, config.split.weight_cap),
-                   targets=jnp.zeros((R, dim)), target_ok=jnp.zeros(R, bool),
-                   goal_view=jnp.zeros(dim), goal_count=jnp.float32(0.0),
-                   Q=jnp.full((R, num_actions(config, M)), initial_q(config), jnp.float32),
-                   action_id=jnp.int32(0),
-                   refused_at=jnp.zeros((R, M)))
+    return Learner(
+        data=data,
+        num_regions=jnp.int32(1),
+        models=lm.fit_models(data, R, M, config.split.ridge, config.split.weight_cap),
+        targets=jnp.zeros((R, dim)),
+        target_ok=jnp.zeros(R, bool),
+        goal_view=jnp.zeros(dim),
+        goal_count=jnp.float32(0.0),
+        Q=jnp.full((R, num_actions(config, M)), initial_q(config), jnp.float32),
+        action_id=jnp.int32(0),
+        refused_at=jnp.zeros((R, M)),
+    )
 
 
 def step_reward(cfg: Method2Config):
@@ -327,8 +368,9 @@ def make_train(config: Method2Config, scene: Scene, params, params_after=None, c
     return make_trainer(config, scene, params, params_after, change_trial).train
 
 
-def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
-                 change_trial=None) -> Trainer:
+def make_trainer(
+    config: Method2Config, scene: Scene, params, params_after=None, change_trial=None
+) -> Trainer:
     """The pieces of `make_train`, for running in chunks (progress bars, checkpoints).
 
     `params_after` / `change_trial`: the scene params switch to `params_after` from trial
@@ -345,11 +387,22 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
     def params_at(trial):
         if params_after is None:
             return params
-        return jax.tree.map(lambda a, b: jnp.where(trial >= change_trial, b, a), params, params_after)
+        return jax.tree.map(
+            lambda a, b: jnp.where(trial >= change_trial, b, a), params, params_after
+        )
 
     def mask_at(L, r, z, obs):
-        return action_mask(config.action_set, L.targets, L.target_ok, r, z, obs.observed,
-                           L.goal_count > 0, M, config.num_neighbours)
+        return action_mask(
+            config.action_set,
+            L.targets,
+            L.target_ok,
+            r,
+            z,
+            obs.observed,
+            L.goal_count > 0,
+            M,
+            config.num_neighbours,
+        )
 
     def run_trial(cfg, L: Learner, key, p):
         enc = lambda o: encode(o, scale, objects, cfg.lost_value)  # noqa: E731
@@ -367,13 +420,21 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             changed = first | (r != cur_r) | (a_ticks >= cfg.max_action_ticks)
             mask = mask_at(L, r, z, st.obs)
             finish = changed & ~first
-            Q = _q_update(L.Q, cur_r, cur_a, step_reward(cfg) + cfg.gamma * masked_max(L.Q[r], mask),
-                          cfg.alpha, finish)
+            Q = _q_update(
+                L.Q,
+                cur_r,
+                cur_a,
+                step_reward(cfg) + cfg.gamma * masked_max(L.Q[r], mask),
+                cfg.alpha,
+                finish,
+            )
             # Policy B's label of the action that just ended (outcome_label): "action" and "value"
             # label every action, "trial" only the whole trial at its end.
             per_action = cfg.outcome_label != "trial"
             v_next = masked_max(L.Q[r], mask)
-            desirable = (v_next > cur_v).astype(jnp.float32) if cfg.outcome_label == "value" else 0.0
+            desirable = (
+                (v_next > cur_v).astype(jnp.float32) if cfg.outcome_label == "value" else 0.0
+            )
             data = lm.label_outcome(L.data, L.action_id, desirable, finish & per_action)
             act_id = L.action_id + finish
             a_new = epsilon_greedy(Q[r], mask, k_act, cfg.explore, config.tie_break)
@@ -381,17 +442,25 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             cur_r = jnp.where(changed, r, cur_r)
             cur_v = jnp.where(changed, masked_max(Q[r], mask), cur_v)
             a_ticks = jnp.where(changed, 0, a_ticks)
-            prim = jnp.where(changed | cfg.replan,
-                             primitive_for(cur_a, r, z, L.models, L.targets, L.goal_view), prev_prim)
+            prim = jnp.where(
+                changed | cfg.replan,
+                primitive_for(cur_a, r, z, L.models, L.targets, L.goal_view),
+                prev_prim,
+            )
             nst = scene.step(st, prim, p)
             z2 = enc(nst.obs)
             # Ticks in a row this primitive has been applied. z2 - z shows the motion of earlier
             # ticks (image delay, motor lag), so a datum is recorded only once that motion was
             # this primitive's too (`settle_ticks`).
             run_len = jnp.where(first | (prim != prev_prim), 1, run_len + 1)
-            keep = same_visibility(st.obs, nst.obs) & (nst.event == RUNNING) & (run_len > cfg.settle_ticks)
-            data, _ = lm.add_datum(data, z, z2 - z, prim, r, st.obs.observed, act_id,
-                                   cfg.eps, cfg.beta, keep, d2)
+            keep = (
+                same_visibility(st.obs, nst.obs)
+                & (nst.event == RUNNING)
+                & (run_len > cfg.settle_ticks)
+            )
+            data, _ = lm.add_datum(
+                data, z, z2 - z, prim, r, st.obs.observed, act_id, cfg.eps, cfg.beta, keep, d2
+            )
             # The trial ended during this tick: the last action's terminal update.
             done = nst.event != RUNNING
             goal = nst.event == GOAL
@@ -406,26 +475,64 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             data = lm.label_outcome(data, act_id, goal, done, None if per_action else first_id)
             # The goal view: running mean of the last observed vector before each goal.
             n_g = L.goal_count + goal
-            gv = jnp.where(goal, L.goal_view + (last_seen - L.goal_view) / jnp.maximum(n_g, 1.0),
-                           L.goal_view)
+            gv = jnp.where(
+                goal, L.goal_view + (last_seen - L.goal_view) / jnp.maximum(n_g, 1.0), L.goal_view
+            )
             L = L.replace(data=data, Q=Q, action_id=act_id + done, goal_view=gv, goal_count=n_g)
-            return nst, cur_r, cur_a, cur_v, a_ticks + 1, jnp.bool_(False), prim, run_len, last_seen, L, k
+            return (
+                nst,
+                cur_r,
+                cur_a,
+                cur_v,
+                a_ticks + 1,
+                jnp.bool_(False),
+                prim,
+                run_len,
+                last_seen,
+                L,
+                k,
+            )
 
-        init = (s0, jnp.int32(0), jnp.int32(0), jnp.float32(0.0), jnp.int32(0), jnp.bool_(True), jnp.int32(0),
-                jnp.int32(0), jnp.zeros(d), L, k_loop)
+        init = (
+            s0,
+            jnp.int32(0),
+            jnp.int32(0),
+            jnp.float32(0.0),
+            jnp.int32(0),
+            jnp.bool_(True),
+            jnp.int32(0),
+            jnp.int32(0),
+            jnp.zeros(d),
+            L,
+            k_loop,
+        )
         final, *_, L, _ = jax.lax.while_loop(lambda c: c[0].event == RUNNING, body, init)
         return final, L
 
     def end_of_trial(cfg, L: Learner):
         old = L.data.region
-        data, nr, models, refused, stats = lm.segment(L.data, L.num_regions, cfg.split, R, M,
-                                                      config.max_splits, config.kmeans_iters,
-                                                      L.refused_at)
+        data, nr, models, refused, stats = lm.segment(
+            L.data,
+            L.num_regions,
+            cfg.split,
+            R,
+            M,
+            config.max_splits,
+            config.kmeans_iters,
+            L.refused_at,
+        )
         T = transition_matrix(old, data.region, data.valid, R)
         Q = jnp.where(nr > L.num_regions, reuse_q(L.Q, T, initial_q(cfg)), L.Q)
         targets, ok = region_targets(data, nr, R)
-        return L.replace(data=data, num_regions=nr, models=models, targets=targets, target_ok=ok,
-                         Q=Q, refused_at=refused), stats
+        return L.replace(
+            data=data,
+            num_regions=nr,
+            models=models,
+            targets=targets,
+            target_ok=ok,
+            Q=Q,
+            refused_at=refused,
+        ), stats
 
     def init():
         return init_learner(config, d, M)
@@ -435,10 +542,18 @@ def make_trainer(config: Method2Config, scene: Scene, params, params_after=None,
             final, L = run_trial(cfg, L, jax.random.fold_in(key, trial), params_at(trial))
             L, stats = end_of_trial(cfg, L)
             metrics = TrialMetrics(
-                success=final.event == GOAL, ticks=final.t, event=final.event,
-                num_states=L.num_regions, num_observed_states=jnp.sum(L.target_ok).astype(jnp.int32),
-                num_data=L.data.size, splits_a=stats.splits_a, splits_b=stats.splits_b,
-                refused=stats.refused, capacity_hit=stats.capacity_hit, data_overflow=L.data.overflow)
+                success=final.event == GOAL,
+                ticks=final.t,
+                event=final.event,
+                num_states=L.num_regions,
+                num_observed_states=jnp.sum(L.target_ok).astype(jnp.int32),
+                num_data=L.data.size,
+                splits_a=stats.splits_a,
+                splits_b=stats.splits_b,
+                refused=stats.refused,
+                capacity_hit=stats.capacity_hit,
+                data_overflow=L.data.overflow,
+            )
             return L, metrics
 
         return jax.lax.scan(one, L, jnp.asarray(trials, jnp.int32))
@@ -453,16 +568,24 @@ def check_capacity(config: Method2Config, metrics: TrialMetrics) -> dict:
     """Host-side capacity report; raises CapacityError under `on_full="error"`."""
     overflow = int(np.max(np.asarray(metrics.data_overflow)))
     region_hit = bool(np.any(np.asarray(metrics.capacity_hit)))
-    report = {"data_overflow": overflow, "region_capacity_hit": region_hit,
-              "data_capacity": config.data_capacity, "region_capacity": config.region_capacity}
+    report = {
+        "data_overflow": overflow,
+        "region_capacity_hit": region_hit,
+        "data_capacity": config.data_capacity,
+        "region_capacity": config.region_capacity,
+    }
     if config.on_full == "error" and (overflow or region_hit):
-        what = (f"data_capacity={config.data_capacity} was full for {overflow} observations"
-                if overflow else f"region_capacity={config.region_capacity} stopped wanted splits")
+        what = (
+            f"data_capacity={config.data_capacity} was full for {overflow} observations"
+            if overflow
+            else f"region_capacity={config.region_capacity} stopped wanted splits"
+        )
         raise CapacityError(f"method 2: {what}; raise it, or use on_full='evict'")
     return report
 
 
 # --- the final greedy policy, for the shared evaluation harness -----------------------------
+
 
 @pytree_dataclass
 class M2Carry:
@@ -489,23 +612,33 @@ class Method2Policy(Policy):
     lost_value: jnp.ndarray
     max_action_ticks: jnp.ndarray
     replan: jnp.ndarray
-    explore: jnp.ndarray            # 0: the greedy policy; 0.1: the learner's own behaviour
+    explore: jnp.ndarray  # 0: the greedy policy; 0.1: the learner's own behaviour
     action_set: str = static("goal")
     num_neighbours: int = static(0)
     tie_break: str = static("random")
 
     @classmethod
-    def from_learner(cls, learner: Learner, scene: Scene, config: Method2Config,
-                     explore: float = 0.0) -> "Method2Policy":
-        return cls(data=learner.data, models=learner.models, targets=learner.targets,
-                   target_ok=learner.target_ok, goal_view=learner.goal_view,
-                   goal_count=learner.goal_count, Q=learner.Q,
-                   scale=jnp.asarray(scene.feature_scale), objects=jnp.asarray(feature_objects(scene)),
-                   lost_value=jnp.asarray(config.lost_value, jnp.float32),
-                   max_action_ticks=jnp.asarray(config.max_action_ticks, jnp.int32),
-                   replan=jnp.asarray(config.replan), explore=jnp.asarray(explore, jnp.float32),
-                   action_set=config.action_set,
-                   num_neighbours=config.num_neighbours, tie_break=config.tie_break)
+    def from_learner(
+        cls, learner: Learner, scene: Scene, config: Method2Config, explore: float = 0.0
+    ) -> "Method2Policy":
+        return cls(
+            data=learner.data,
+            models=learner.models,
+            targets=learner.targets,
+            target_ok=learner.target_ok,
+            goal_view=learner.goal_view,
+            goal_count=learner.goal_count,
+            Q=learner.Q,
+            scale=jnp.asarray(scene.feature_scale),
+            objects=jnp.asarray(feature_objects(scene)),
+            lost_value=jnp.asarray(config.lost_value, jnp.float32),
+            max_action_ticks=jnp.asarray(config.max_action_ticks, jnp.int32),
+            replan=jnp.asarray(config.replan),
+            explore=jnp.asarray(explore, jnp.float32),
+            action_set=config.action_set,
+            num_neighbours=config.num_neighbours,
+            tie_break=config.tie_break,
+        )
 
     @property
     def num_primitives(self) -> int:
@@ -516,26 +649,67 @@ class Method2Policy(Policy):
         return lm.classify(self.data, z), z
 
     def init(self, obs):
-        return M2Carry(state=jnp.int32(-1), action=jnp.int32(0), ticks=jnp.int32(0),
-                       primitive=jnp.int32(0))
+        return M2Carry(
+            state=jnp.int32(-1), action=jnp.int32(0), ticks=jnp.int32(0), primitive=jnp.int32(0)
+        )
 
     def act(self, carry: M2Carry, obs, key):
         r, z = self.state_of(obs)
         changed = (r != carry.state) | (carry.ticks >= self.max_action_ticks)
-        mask = action_mask(self.action_set, self.targets, self.target_ok, r, z, obs.observed,
-                           self.goal_count > 0, self.num_primitives, self.num_neighbours)
+        mask = action_mask(
+            self.action_set,
+            self.targets,
+            self.target_ok,
+            r,
+            z,
+            obs.observed,
+            self.goal_count > 0,
+            self.num_primitives,
+            self.num_neighbours,
+        )
         # Ties broken as the learner's own greedy choice does (epsilon_greedy, tie_break).
         tie_key = key if self.tie_break == "random" else None
-        a = jnp.where(changed, jnp.where(self.explore > 0,
-                                         epsilon_greedy(self.Q[r], mask, key, self.explore, self.tie_break),
-                                         greedy(self.Q[r], mask, tie_key)), carry.action)
-        prim = jnp.where(changed | self.replan,
-                         primitive_for(a, r, z, self.models, self.targets, self.goal_view), carry.primitive)
-        return prim, M2Carry(state=r, action=a, ticks=jnp.where(changed, 1, carry.ticks + 1),
-                             primitive=prim)
+        a = jnp.where(
+            changed,
+            jnp.where(
+                self.explore > 0,
+                epsilon_greedy(self.Q[r], mask, key, self.explore, self.tie_break),
+                greedy(self.Q[r], mask, tie_key),
+            ),
+            carry.action,
+        )
+        prim = jnp.where(
+            changed | self.replan,
+            primitive_for(a, r, z, self.models, self.targets, self.goal_view),
+            carry.primitive,
+        )
+        return prim, M2Carry(
+            state=r, action=a, ticks=jnp.where(changed, 1, carry.ticks + 1), primitive=prim
+        )
 
 
-__all__ = ["Method2Config", "Learner", "TrialMetrics", "CapacityError", "ACTION_SETS", "make_train",
-           "make_trainer", "Trainer", "init_learner", "num_actions", "check_capacity", "feature_objects", "encode",
-           "same_visibility", "action_mask", "desired_primitive", "primitive_for", "transition_matrix",
-           "reuse_weights", "reuse_q", "region_targets", "Method2Policy", "M2Carry"]
+__all__ = [
+    "Method2Config",
+    "Learner",
+    "TrialMetrics",
+    "CapacityError",
+    "ACTION_SETS",
+    "make_train",
+    "make_trainer",
+    "Trainer",
+    "init_learner",
+    "num_actions",
+    "check_capacity",
+    "feature_objects",
+    "encode",
+    "same_visibility",
+    "action_mask",
+    "desired_primitive",
+    "primitive_for",
+    "transition_matrix",
+    "reuse_weights",
+    "reuse_q",
+    "region_targets",
+    "Method2Policy",
+    "M2Carry",
+]

@@ -1,9 +1,18 @@
 """Scenes: one interface (`base.Scene`), several engines. `make_scene(name)` picks one."""
+
 from __future__ import annotations
 
 from sensorseg_jax.params import ParamError
-from sensorseg_jax.scenes.base import (BALL_OUT, EVENT_NAMES, GOAL, ROBOT_OUT, RUNNING, TIMEOUT,
-                                       Scene, SceneState)
+from sensorseg_jax.scenes.base import (
+    BALL_OUT,
+    EVENT_NAMES,
+    GOAL,
+    ROBOT_OUT,
+    RUNNING,
+    TIMEOUT,
+    Scene,
+    SceneState,
+)
 from sensorseg_jax.scenes.gridworld import GridWorld
 from sensorseg_jax.scenes.paper import PaperScene
 
@@ -39,5 +48,18 @@ def make_scene(name: str, **kwargs) -> Scene:
     return _FACTORIES[name](**kwargs)
 
 
-__all__ = ["Scene", "SceneState", "GridWorld", "PaperScene", "make_scene", "register_scene",
-           "scene_names", "RUNNING", "GOAL", "BALL_OUT", "ROBOT_OUT", "TIMEOUT", "EVENT_NAMES"]
+__all__ = [
+    "Scene",
+    "SceneState",
+    "GridWorld",
+    "PaperScene",
+    "make_scene",
+    "register_scene",
+    "scene_names",
+    "RUNNING",
+    "GOAL",
+    "BALL_OUT",
+    "ROBOT_OUT",
+    "TIMEOUT",
+    "EVENT_NAMES",
+]

@@ -11,6 +11,7 @@ and three pure per-env functions, batched by the caller with `vmap`:
 the (delayed) observation, the event and the tick count. A terminal state is
 absorbing: stepping it returns it unchanged.
 """
+
 from __future__ import annotations
 
 from typing import Any, Sequence
@@ -29,10 +30,10 @@ EVENT_NAMES = ("running", "goal", "ball_out", "robot_out", "timeout")
 
 @pytree_dataclass
 class SceneState:
-    world: Any            # engine-specific pytree
-    obs: Obs              # what the robot sees now (one tick late by default)
-    event: jnp.ndarray    # i32, one of the event codes above
-    t: jnp.ndarray        # i32 ticks since the trial started
+    world: Any  # engine-specific pytree
+    obs: Obs  # what the robot sees now (one tick late by default)
+    event: jnp.ndarray  # i32, one of the event codes above
+    t: jnp.ndarray  # i32 ticks since the trial started
 
     @property
     def done(self):
@@ -46,7 +47,7 @@ class Scene:
     primitive_names: Sequence[str] = ()
     feature_names: Sequence[str] = ()
     feature_ranges: Sequence[tuple[float, float]] = ()  # nominal (low, high) per feature
-    num_objects: int = 1                                # entries of Obs.visible
+    num_objects: int = 1  # entries of Obs.visible
 
     @property
     def num_primitives(self) -> int:
@@ -112,5 +113,17 @@ def timeout_event(event, t, trial_ticks):
     return jnp.where((event == RUNNING) & (t >= trial_ticks), TIMEOUT, event).astype(jnp.int32)
 
 
-__all__ = ["Scene", "SceneState", "RUNNING", "GOAL", "BALL_OUT", "ROBOT_OUT", "TIMEOUT",
-           "EVENT_NAMES", "freeze_if_done", "pooled_rejection", "timeout_event", "static"]
+__all__ = [
+    "Scene",
+    "SceneState",
+    "RUNNING",
+    "GOAL",
+    "BALL_OUT",
+    "ROBOT_OUT",
+    "TIMEOUT",
+    "EVENT_NAMES",
+    "freeze_if_done",
+    "pooled_rejection",
+    "timeout_event",
+    "static",
+]

@@ -3,20 +3,30 @@
 The input vector is the absolute position (x, y) as reals. The world has walls:
 a move that would leave it stops at the edge.
 """
+
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 
 from sensorseg_jax.params import GridParams
-from sensorseg_jax.scenes.base import GOAL, RUNNING, Scene, SceneState, freeze_if_done, timeout_event
+from sensorseg_jax.scenes.base import (
+    GOAL,
+    RUNNING,
+    Scene,
+    SceneState,
+    freeze_if_done,
+    timeout_event,
+)
 from sensorseg_jax.sensing.obs import Obs
 
 MOVES = jnp.array([[0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])  # up, down, left, right
 
 
 def _obs(pos):
-    return Obs(x=pos.astype(jnp.float32), visible=jnp.ones((1,), bool), side=jnp.ones((1,), jnp.int32))
+    return Obs(
+        x=pos.astype(jnp.float32), visible=jnp.ones((1,), bool), side=jnp.ones((1,), jnp.int32)
+    )
 
 
 class GridWorld(Scene):
@@ -31,17 +41,19 @@ class GridWorld(Scene):
 
     def at_goal(self, pos, params):
         centre = 0.5 * params.size
-        return jnp.sum((pos - centre) ** 2, axis=-1) <= params.goal_radius ** 2
+        return jnp.sum((pos - centre) ** 2, axis=-1) <= params.goal_radius**2
 
     def reset(self, key, params: GridParams, observed: bool = True) -> SceneState:
         """Uniform start outside the goal circle."""
+
         def draw(carry):
             k, _ = carry
             k, sub = jax.random.split(k)
             return k, jax.random.uniform(sub, (2,)) * params.size
 
-        _, pos = jax.lax.while_loop(lambda c: self.at_goal(c[1], params), draw,
-                                    draw((key, jnp.zeros(2))))
+        _, pos = jax.lax.while_loop(
+            lambda c: self.at_goal(c[1], params), draw, draw((key, jnp.zeros(2)))
+        )
         return SceneState(world=pos, obs=_obs(pos), event=jnp.int32(RUNNING), t=jnp.int32(0))
 
     def state_at(self, pos, params: GridParams) -> SceneState:
@@ -54,5 +66,7 @@ class GridWorld(Scene):
         pos = jnp.clip(state.world + params.step * MOVES[primitive], 0.0, params.size)
         t = state.t + 1
         event = jnp.where(self.at_goal(pos, params), GOAL, RUNNING)
-        new = SceneState(world=pos, obs=_obs(pos), event=timeout_event(event, t, params.trial_ticks), t=t)
+        new = SceneState(
+            world=pos, obs=_obs(pos), event=timeout_event(event, t, params.trial_ticks), t=t
+        )
         return freeze_if_done(state, new)

@@ -54,6 +54,7 @@ paper's real-robot disturbances (the 128 x 120 image with features / 4 in whole
 pixels, 1 px sensor noise, tyres of friction 0.6 that slip under the 11-22 m/s^2 the
 commands ask for, a ball whose centre of mass is 8 mm off centre), not a real robot.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -64,8 +65,8 @@ from sensorseg_jax.params import ParamError, SoccerParams, _check
 from sensorseg_jax.pytree import is_concrete, pytree_dataclass, static
 
 WHEEL_MASS = 0.05  # kg each
-ROBOT_GROUP = 2       # geom group of the robot's own body: hidden from its own camera
-COLLISION_GROUP = 3   # collision-only geoms (posts): hidden in renders
+ROBOT_GROUP = 2  # geom group of the robot's own body: hidden from its own camera
+COLLISION_GROUP = 3  # collision-only geoms (posts): hidden in renders
 CAMERA_NAME = "robot_cam"
 
 # Geom names the engines look up.
@@ -80,27 +81,27 @@ class MjxParams:
     the compiled model on every step (so they can be traced and swept with vmap).
     """
 
-    substeps: int = static(4)           # physics steps per 33 ms tick (timestep = tick / substeps)
+    substeps: int = static(4)  # physics steps per 33 ms tick (timestep = tick / substeps)
     solver_iterations: int = static(3)  # Newton iterations: 2 suffice for driving, impacts need 3
-    ls_iterations: int = static(1)      # line search: one step converges here (trajectories identical
-                                        # to 4 steps, measured), and MJX runs them all: 1.5x faster
-    robot_mass: float = 3.0             # kg, chassis (baked)
-    ball_mass: float = 0.05             # kg: << robot, as the paper says
-    wheel_radius: float = 0.03          # m (baked)
-    wheel_friction: float = 2.5         # wheel-floor: high enough that the wheels do not slip at
-                                        # the paper's accelerations (11 m/s^2 on a command step)
-    ball_friction: float = 1.0          # ball-floor: the ball rolls
-    servo_gain: float = 800.0           # N per m/s of rim-speed error (baked into the servo)
-    wheel_armature: float = 0.003       # kg m^2, motor + gearbox inertia at the wheel (baked): keeps
-                                        # the speed servo well conditioned against the soft contacts
-    cone: str = static("elliptic")      # friction cone; pyramidal is cheaper but lets spins creep
-    kick_dampratio: float = 0.4         # ball-chassis and ball-post contacts: near-elastic bounce
-    kick_friction: float = 0.1          # ... and their (small) friction (MJX's elliptic cones need
-                                        # condim 3; the paper's bounce is frictionless)
-    ball_com_offset: float = 0.0        # m, eccentric ball centre of mass (stand-in)
-    image_scale: float = 1.0            # 0.25: the 128 x 120 image, x1..x4 divided by 4 (stand-in)
-    noise_px: float = 0.0               # sensor noise std, px of the (scaled) image (stand-in)
-    quantize: bool = static(False)      # round x1..x4 to whole pixels (stand-in)
+    ls_iterations: int = static(1)  # line search: one step converges here (trajectories identical
+    # to 4 steps, measured), and MJX runs them all: 1.5x faster
+    robot_mass: float = 3.0  # kg, chassis (baked)
+    ball_mass: float = 0.05  # kg: << robot, as the paper says
+    wheel_radius: float = 0.03  # m (baked)
+    wheel_friction: float = 2.5  # wheel-floor: high enough that the wheels do not slip at
+    # the paper's accelerations (11 m/s^2 on a command step)
+    ball_friction: float = 1.0  # ball-floor: the ball rolls
+    servo_gain: float = 800.0  # N per m/s of rim-speed error (baked into the servo)
+    wheel_armature: float = 0.003  # kg m^2, motor + gearbox inertia at the wheel (baked): keeps
+    # the speed servo well conditioned against the soft contacts
+    cone: str = static("elliptic")  # friction cone; pyramidal is cheaper but lets spins creep
+    kick_dampratio: float = 0.4  # ball-chassis and ball-post contacts: near-elastic bounce
+    kick_friction: float = 0.1  # ... and their (small) friction (MJX's elliptic cones need
+    # condim 3; the paper's bounce is frictionless)
+    ball_com_offset: float = 0.0  # m, eccentric ball centre of mass (stand-in)
+    image_scale: float = 1.0  # 0.25: the 128 x 120 image, x1..x4 divided by 4 (stand-in)
+    noise_px: float = 0.0  # sensor noise std, px of the (scaled) image (stand-in)
+    quantize: bool = static(False)  # round x1..x4 to whole pixels (stand-in)
 
     @classmethod
     def standin(cls, **changes) -> "MjxParams":
@@ -109,8 +110,9 @@ class MjxParams:
         Reduced 128 x 120 image (features / 4, whole pixels), sensor noise, wheel slip
         from finite tyre friction, a ball whose centre of mass is off its centre.
         """
-        base = dict(image_scale=0.25, noise_px=1.0, quantize=True, wheel_friction=0.6,
-                    ball_com_offset=0.008)
+        base = dict(
+            image_scale=0.25, noise_px=1.0, quantize=True, wheel_friction=0.6, ball_com_offset=0.008
+        )
         return cls(**{**base, **changes})
 
     def validate(self) -> "MjxParams":
@@ -120,8 +122,16 @@ class MjxParams:
                 raise ParamError(f"physics.{name}={value!r} must be an int >= 1")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ParamError(f"physics.cone={self.cone!r} must be 'elliptic' or 'pyramidal'")
-        for name in ("robot_mass", "ball_mass", "wheel_radius", "wheel_friction", "servo_gain",
-                     "wheel_armature", "kick_dampratio", "image_scale"):
+        for name in (
+            "robot_mass",
+            "ball_mass",
+            "wheel_radius",
+            "wheel_friction",
+            "servo_gain",
+            "wheel_armature",
+            "kick_dampratio",
+            "image_scale",
+        ):
             _check(f"physics.{name}", getattr(self, name), lambda v: v > 0, "must be > 0")
         for name in ("ball_friction", "kick_friction", "noise_px", "ball_com_offset"):
             _check(f"physics.{name}", getattr(self, name), lambda v: v >= 0, "must be >= 0")
@@ -133,22 +143,28 @@ class MjxSceneParams(SoccerParams):
     """SoccerParams (geometry, speeds, camera, events) plus the MJX physics."""
 
     physics: MjxParams = MjxParams()
-    walls: bool = static(False)     # the MJCF has no walls: its field is open
+    walls: bool = static(False)  # the MJCF has no walls: its field is open
 
     def validate(self) -> "MjxSceneParams":
         SoccerParams.validate(self)
         self.physics.validate()
         if self.walls:
-            raise ParamError("walls=True is not built into the MJCF scenes (mjx, mujoco_c) yet: "
-                             "their field is open; use walls=False")
+            raise ParamError(
+                "walls=True is not built into the MJCF scenes (mjx, mujoco_c) yet: "
+                "their field is open; use walls=False"
+            )
         if all(map(is_concrete, (self.ball_diameter, self.physics.ball_com_offset))):
             if np.max(self.physics.ball_com_offset) >= 0.5 * np.min(self.ball_diameter):
-                raise ParamError(f"physics.ball_com_offset={self.physics.ball_com_offset} must be "
-                                 f"< the ball radius {0.5 * np.min(self.ball_diameter)}")
+                raise ParamError(
+                    f"physics.ball_com_offset={self.physics.ball_com_offset} must be "
+                    f"< the ball radius {0.5 * np.min(self.ball_diameter)}"
+                )
         if all(map(is_concrete, (self.robot_width, self.physics.wheel_radius))):
             if 4 * np.max(self.physics.wheel_radius) >= np.min(self.robot_width):
-                raise ParamError(f"physics.wheel_radius={self.physics.wheel_radius} does not fit "
-                                 f"robot_width={self.robot_width}")
+                raise ParamError(
+                    f"physics.wheel_radius={self.physics.wheel_radius} does not fit "
+                    f"robot_width={self.robot_width}"
+                )
         return self
 
     @property
@@ -160,10 +176,22 @@ class MjxSceneParams(SoccerParams):
 
 
 # Fields written into the MJCF: a model built for one value cannot run another.
-BAKED_FIELDS = ("field_size", "goal_width", "goal_height", "robot_width", "robot_length",
-                "ball_diameter", "camera.height", "camera.fov_deg", "camera.image_width",
-                "camera.image_height", "physics.robot_mass", "physics.wheel_radius",
-                "physics.servo_gain", "physics.wheel_armature")
+BAKED_FIELDS = (
+    "field_size",
+    "goal_width",
+    "goal_height",
+    "robot_width",
+    "robot_length",
+    "ball_diameter",
+    "camera.height",
+    "camera.fov_deg",
+    "camera.image_width",
+    "camera.image_height",
+    "physics.robot_mass",
+    "physics.wheel_radius",
+    "physics.servo_gain",
+    "physics.wheel_armature",
+)
 
 
 def baked_values(params: MjxSceneParams) -> dict:
@@ -181,8 +209,10 @@ def check_baked(params: MjxSceneParams, built: MjxSceneParams) -> None:
     for name, value in baked_values(params).items():
         ref = baked_values(built)[name]
         if is_concrete(value) and not np.allclose(np.asarray(value), np.asarray(ref)):
-            raise ParamError(f"{name}={value!r} differs from the value {ref!r} this scene's MJCF was "
-                             f"built with; build a scene for it: make_scene('mjx', params=...)")
+            raise ParamError(
+                f"{name}={value!r} differs from the value {ref!r} this scene's MJCF was "
+                f"built with; build a scene for it: make_scene('mjx', params=...)"
+            )
 
 
 # --- derived numbers shared by the MJCF and the per-step overrides -----------------
@@ -209,7 +239,7 @@ def servo_lag(params: MjxSceneParams, xp=np):
     ph = params.physics
     m_drive = 0.5 * (ph.robot_mass + 2 * WHEEL_MASS)
     m_spin = robot_inertia(params, xp)[2] / (2.0 * (0.5 * track(params)) ** 2)
-    return (0.5 * (m_drive + m_spin) + ph.wheel_armature / ph.wheel_radius ** 2) / ph.servo_gain
+    return (0.5 * (m_drive + m_spin) + ph.wheel_armature / ph.wheel_radius**2) / ph.servo_gain
 
 
 def filter_lag(params: MjxSceneParams, xp=np):
@@ -231,8 +261,11 @@ def robot_inertia(params: MjxSceneParams, xp=np):
     """Principal inertia of the chassis (uniform box)."""
     lo, hi = chassis_box(params, xp)
     m, h = params.physics.robot_mass, hi - lo
-    return (m * (params.robot_width ** 2 + h ** 2) / 12, m * (params.robot_length ** 2 + h ** 2) / 12,
-            m * (params.robot_length ** 2 + params.robot_width ** 2) / 12)
+    return (
+        m * (params.robot_width**2 + h**2) / 12,
+        m * (params.robot_length**2 + h**2) / 12,
+        m * (params.robot_length**2 + params.robot_width**2) / 12,
+    )
 
 
 def wheel_targets(commands, params: MjxSceneParams):
@@ -268,15 +301,15 @@ def build_mjcf(params: MjxSceneParams | None = None) -> str:
     r_wheel = float(ph.wheel_radius)
     hl, hw = 0.5 * float(p.robot_length), 0.5 * float(p.robot_width)
     wheel_y = 0.5 * float(track(p))
-    com_z = r_wheel   # low: batteries at the bottom
+    com_z = r_wheel  # low: batteries at the bottom
     box_lo, box_hi = map(float, chassis_box(p))
     box_h = 0.5 * (box_hi - box_lo)
     m = float(ph.robot_mass)
     ixx, iyy, izz = map(float, robot_inertia(p))
     m_wheel = WHEEL_MASS
-    i_wheel = 0.5 * m_wheel * r_wheel ** 2
+    i_wheel = 0.5 * m_wheel * r_wheel**2
     m_ball = float(ph.ball_mass)
-    i_ball = 0.4 * m_ball * r_ball ** 2
+    i_ball = 0.4 * m_ball * r_ball**2
     post_r = 0.02
     post_x = 0.5 * float(p.goal_width) + post_r
     goal_h = float(p.goal_height)
@@ -284,8 +317,10 @@ def build_mjcf(params: MjxSceneParams | None = None) -> str:
     cam = p.camera
     kv = float(ph.servo_gain)
     dt = float(p.tick) / ph.substeps
-    kick = (f'condim="3" friction="{_f(ph.kick_friction)} {_f(ph.kick_friction)}" '
-            f'solref="0.01 {_f(ph.kick_dampratio)}"')
+    kick = (
+        f'condim="3" friction="{_f(ph.kick_friction)} {_f(ph.kick_friction)}" '
+        f'solref="0.01 {_f(ph.kick_dampratio)}"'
+    )
     # The stiffest contact the timestep allows (MuJoCo wants timeconst >= 2 dt): less
     # sinking of the wheels, so their rolling radius stays put.
     wheel_solref = f'solref="{_f(2 * dt)} 1"'
@@ -382,9 +417,9 @@ def build_model(params: MjxSceneParams | None = None):
 class ModelIndex:
     """Addresses in the compiled model of the quantities the engines read and set."""
 
-    robot_qpos: int      # slide x, y, z, hinge yaw (consecutive)
+    robot_qpos: int  # slide x, y, z, hinge yaw (consecutive)
     robot_dof: int
-    ball_qpos: int       # slide x y z, then the ball joint quaternion
+    ball_qpos: int  # slide x y z, then the ball joint quaternion
     ball_dof: int
     wheel_pairs: tuple[int, int]
     ball_floor_pair: int
@@ -402,24 +437,30 @@ class ModelIndex:
         def pid(name):
             return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PAIR, name)
 
-        return cls(robot_qpos=int(model.jnt_qposadr[jid("robot_x")]),
-                   robot_dof=int(model.jnt_dofadr[jid("robot_x")]),
-                   ball_qpos=int(model.jnt_qposadr[jid("ball_x")]),
-                   ball_dof=int(model.jnt_dofadr[jid("ball_x")]),
-                   wheel_pairs=(pid("wheel_l_floor"), pid("wheel_r_floor")),
-                   ball_floor_pair=pid("ball_floor"),
-                   kick_pairs=(pid("ball_chassis"), pid("ball_post_l"), pid("ball_post_r")),
-                   ball_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "ball"),
-                   actuators=(0, 1))
+        return cls(
+            robot_qpos=int(model.jnt_qposadr[jid("robot_x")]),
+            robot_dof=int(model.jnt_dofadr[jid("robot_x")]),
+            ball_qpos=int(model.jnt_qposadr[jid("ball_x")]),
+            ball_dof=int(model.jnt_dofadr[jid("ball_x")]),
+            wheel_pairs=(pid("wheel_l_floor"), pid("wheel_r_floor")),
+            ball_floor_pair=pid("ball_floor"),
+            kick_pairs=(pid("ball_chassis"), pid("ball_post_l"), pid("ball_post_r")),
+            ball_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "ball"),
+            actuators=(0, 1),
+        )
 
 
 def tunable_values(params: MjxSceneParams, xp=np) -> dict:
     """The model numbers that follow array-valued params (set on every step by MJX)."""
     ph = params.physics
-    return dict(timestep=params.tick / ph.substeps, filter_lag=filter_lag(params, xp),
-                wheel_friction=ph.wheel_friction, ball_friction=ph.ball_friction,
-                ball_damping=ball_damping(params, xp),
-                ball_com_offset=ph.ball_com_offset)
+    return dict(
+        timestep=params.tick / ph.substeps,
+        filter_lag=filter_lag(params, xp),
+        wheel_friction=ph.wheel_friction,
+        ball_friction=ph.ball_friction,
+        ball_damping=ball_damping(params, xp),
+        ball_com_offset=ph.ball_com_offset,
+    )
 
 
 def apply_to_mjmodel(model, params: MjxSceneParams) -> None:
@@ -438,10 +479,25 @@ def apply_tunables(model, values: dict) -> None:
         model.pair_friction[pr, :2] = v["wheel_friction"]
         model.pair_solref[pr, 0] = 2.0 * v["timestep"]
     model.pair_friction[idx.ball_floor_pair, :2] = v["ball_friction"]
-    model.dof_damping[idx.ball_dof:idx.ball_dof + 3] = v["ball_damping"]
+    model.dof_damping[idx.ball_dof : idx.ball_dof + 3] = v["ball_damping"]
     model.body_ipos[idx.ball_body, 0] = v["ball_com_offset"]
 
 
-__all__ = ["MjxParams", "MjxSceneParams", "build_mjcf", "build_model", "ModelIndex",
-           "tunable_values", "apply_to_mjmodel", "apply_tunables", "wheel_targets", "ball_damping", "fovy_deg",
-           "check_baked", "BAKED_FIELDS", "ROBOT_GROUP", "COLLISION_GROUP", "CAMERA_NAME"]
+__all__ = [
+    "MjxParams",
+    "MjxSceneParams",
+    "build_mjcf",
+    "build_model",
+    "ModelIndex",
+    "tunable_values",
+    "apply_to_mjmodel",
+    "apply_tunables",
+    "wheel_targets",
+    "ball_damping",
+    "fovy_deg",
+    "check_baked",
+    "BAKED_FIELDS",
+    "ROBOT_GROUP",
+    "COLLISION_GROUP",
+    "CAMERA_NAME",
+]

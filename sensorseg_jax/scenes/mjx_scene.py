@@ -20,6 +20,7 @@ and swept with vmap. `MjxScene(standin=True)` starts from the "real robot"
 stand-in (`MjxParams.standin()`): a physics stand-in for the paper's real-robot
 disturbances, not a real robot.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -33,16 +34,23 @@ from mujoco import mjx
 from sensorseg_jax.pytree import is_concrete, pytree_dataclass
 from sensorseg_jax.scenes import cpu_linalg, register_scene
 from sensorseg_jax.scenes.base import RUNNING, Scene, SceneState, freeze_if_done, timeout_event
-from sensorseg_jax.scenes.mjcf import (ModelIndex, MjxParams, MjxSceneParams, build_model,
-                                       check_baked, tunable_values, wheel_targets)
+from sensorseg_jax.scenes.mjcf import (
+    MjxParams,
+    MjxSceneParams,
+    ModelIndex,
+    build_model,
+    check_baked,
+    tunable_values,
+    wheel_targets,
+)
 from sensorseg_jax.scenes.paper import PRIMITIVE_SETS, PaperScene, SoccerWorld, wheel_commands
 from sensorseg_jax.sensing.camera import FEATURE_NAMES, FEATURE_RANGES, project_scene, update_memory
 
 
 @pytree_dataclass
 class MjxWorld:
-    data: mjx.Data       # the MJX state of one env, its empty arrays as None (see `compact`)
-    key: jnp.ndarray     # PRNG key of the sensor noise
+    data: mjx.Data  # the MJX state of one env, its empty arrays as None (see `compact`)
+    key: jnp.ndarray  # PRNG key of the sensor noise
 
 
 def compact(data: mjx.Data) -> mjx.Data:
@@ -75,14 +83,20 @@ class MjxScene(Scene):
     feature_names = FEATURE_NAMES
     num_objects = 2
 
-    def __init__(self, params: MjxSceneParams | None = None, standin: bool = False,
-                 primitive_set: str | None = None):
+    def __init__(
+        self,
+        params: MjxSceneParams | None = None,
+        standin: bool = False,
+        primitive_set: str | None = None,
+    ):
         physics = MjxParams.standin() if standin else MjxParams()
         if params is None:
             params = MjxSceneParams(physics=physics)
-        elif not isinstance(params, MjxSceneParams):   # plain SoccerParams: add the physics
-            params = MjxSceneParams(**{f.name: getattr(params, f.name)
-                                       for f in dataclasses.fields(params)}, physics=physics)
+        elif not isinstance(params, MjxSceneParams):  # plain SoccerParams: add the physics
+            params = MjxSceneParams(
+                **{f.name: getattr(params, f.name) for f in dataclasses.fields(params)},
+                physics=physics,
+            )
         if primitive_set is not None:
             params = params.replace(primitive_set=primitive_set)
         self.params = params.validate()
@@ -91,8 +105,10 @@ class MjxScene(Scene):
         self.primitive_names = tuple(name for name, _ in PRIMITIVE_SETS[self.primitive_set])
         scale = float(np.asarray(self.params.physics.image_scale))
         # The stand-in's reduced image shrinks every pixel feature (x1..x4), not x5.
-        self.feature_ranges = tuple((lo * scale, hi * scale) if i < 4 else (lo, hi)
-                                    for i, (lo, hi) in enumerate(FEATURE_RANGES))
+        self.feature_ranges = tuple(
+            (lo * scale, hi * scale) if i < 4 else (lo, hi)
+            for i, (lo, hi) in enumerate(FEATURE_RANGES)
+        )
         self.mj_model = build_model(self.params)
         self.index = ModelIndex.of(self.mj_model)
         self.model = mjx.put_model(self.mj_model, impl="jax")
@@ -108,13 +124,13 @@ class MjxScene(Scene):
         """qpos after the robot and ball have sunk into their resting contact depth."""
         data = mujoco.MjData(self.mj_model)
         i = self.index
-        data.qpos[i.ball_qpos:i.ball_qpos + 2] = (1.0, 1.0)   # apart from the robot
+        data.qpos[i.ball_qpos : i.ball_qpos + 2] = (1.0, 1.0)  # apart from the robot
         for _ in range(200):
             mujoco.mj_step(self.mj_model, data)
         qpos = np.array(data.qpos)
-        qpos[i.robot_qpos:i.robot_qpos + 2] = 0.0
+        qpos[i.robot_qpos : i.robot_qpos + 2] = 0.0
         qpos[i.robot_qpos + 3] = 0.0
-        qpos[i.ball_qpos:i.ball_qpos + 2] = 0.0
+        qpos[i.ball_qpos : i.ball_qpos + 2] = 0.0
         return qpos
 
     def model_for(self, params: MjxSceneParams) -> mjx.Model:
@@ -131,32 +147,38 @@ class MjxScene(Scene):
             actuator_dynprm=m.actuator_dynprm.at[:, 0].set(v["filter_lag"]),
             pair_friction=friction,
             pair_solref=m.pair_solref.at[pairs, 0].set(2.0 * v["timestep"]),
-            dof_damping=m.dof_damping.at[i.ball_dof:i.ball_dof + 3].set(v["ball_damping"]),
-            body_ipos=m.body_ipos.at[i.ball_body, 0].set(v["ball_com_offset"]))
+            dof_damping=m.dof_damping.at[i.ball_dof : i.ball_dof + 3].set(v["ball_damping"]),
+            body_ipos=m.body_ipos.at[i.ball_body, 0].set(v["ball_com_offset"]),
+        )
 
     def full_data(self, data: mjx.Data) -> mjx.Data:
         """The complete `mjx.Data` of a compacted one (empty arrays restored)."""
         return jax.tree.map(lambda t, x: t if x is None else x, self._template, data)
 
     def poses(self, world: MjxWorld) -> Poses:
-        q, i = world.data.qpos, self.index   # [..., nq]: works batched too
-        return Poses(robot_xy=q[..., i.robot_qpos:i.robot_qpos + 2],
-                     theta=_wrap(q[..., i.robot_qpos + 3]), ball_xy=q[..., i.ball_qpos:i.ball_qpos + 2])
+        q, i = world.data.qpos, self.index  # [..., nq]: works batched too
+        return Poses(
+            robot_xy=q[..., i.robot_qpos : i.robot_qpos + 2],
+            theta=_wrap(q[..., i.robot_qpos + 3]),
+            ball_xy=q[..., i.ball_qpos : i.ball_qpos + 2],
+        )
 
     def world_at(self, robot_xy, theta, ball_xy, key=None, ball_vel=(0.0, 0.0)) -> MjxWorld:
         """A state at rest at the given pose (ball optionally moving)."""
         i = self.index
         qpos = jnp.asarray(self._rest_qpos, jnp.float32)
-        qpos = qpos.at[i.robot_qpos:i.robot_qpos + 2].set(jnp.asarray(robot_xy, jnp.float32))
+        qpos = qpos.at[i.robot_qpos : i.robot_qpos + 2].set(jnp.asarray(robot_xy, jnp.float32))
         qpos = qpos.at[i.robot_qpos + 3].set(jnp.asarray(theta, jnp.float32))
-        qpos = qpos.at[i.ball_qpos:i.ball_qpos + 2].set(jnp.asarray(ball_xy, jnp.float32))
+        qpos = qpos.at[i.ball_qpos : i.ball_qpos + 2].set(jnp.asarray(ball_xy, jnp.float32))
         vel = jnp.asarray(ball_vel, jnp.float32)
         radius = 0.5 * self.params.ball_diameter
         qvel = jnp.zeros(self.mj_model.nv, jnp.float32)
         # A moving ball starts rolling: spin about the horizontal axis normal to its velocity.
-        qvel = qvel.at[i.ball_dof:i.ball_dof + 2].set(vel)
-        qvel = qvel.at[i.ball_dof + 3:i.ball_dof + 5].set(jnp.stack([-vel[1], vel[0]]) / radius)
-        return MjxWorld(data=self.data_at(qpos, qvel), key=jax.random.PRNGKey(0) if key is None else key)
+        qvel = qvel.at[i.ball_dof : i.ball_dof + 2].set(vel)
+        qvel = qvel.at[i.ball_dof + 3 : i.ball_dof + 5].set(jnp.stack([-vel[1], vel[0]]) / radius)
+        return MjxWorld(
+            data=self.data_at(qpos, qvel), key=jax.random.PRNGKey(0) if key is None else key
+        )
 
     def data_at(self, qpos, qvel) -> mjx.Data:
         """The engine's physics state for these positions and velocities (actuators at rest)."""
@@ -165,8 +187,12 @@ class MjxScene(Scene):
     # --- observation -----------------------------------------------------------------
     def view(self, poses: Poses, params: MjxSceneParams):
         """The noiseless camera view (on the stand-in's reduced image when so set)."""
-        return project_scene(poses.robot_xy, poses.theta, poses.ball_xy,
-                             params.replace(camera=params.observed_camera))
+        return project_scene(
+            poses.robot_xy,
+            poses.theta,
+            poses.ball_xy,
+            params.replace(camera=params.observed_camera),
+        )
 
     def observe(self, poses: Poses, prev_side, key, params: MjxSceneParams):
         view = self.view(poses, params)
@@ -195,20 +221,25 @@ class MjxScene(Scene):
         k_start, k_world = jax.random.split(key)
         return self._start(self._paper.reset(k_start, params, observed).world, k_world, params)
 
-    def reset_batch(self, key, params: MjxSceneParams, num_envs: int, observed: bool = True) -> SceneState:
+    def reset_batch(
+        self, key, params: MjxSceneParams, num_envs: int, observed: bool = True
+    ) -> SceneState:
         """The paper scene's pooled batch of starts (same distribution as `reset`)."""
         k_start, k_world = jax.random.split(key)
         starts = self._paper.reset_batch(k_start, params, num_envs, observed).world
         keys = jax.random.split(k_world, num_envs)
         return jax.vmap(lambda w, k: self._start(w, k, params))(starts, keys)
 
-    def state_at(self, robot_xy, theta, ball_xy, params, ball_vel=(0.0, 0.0), key=None) -> SceneState:
+    def state_at(
+        self, robot_xy, theta, ball_xy, params, ball_vel=(0.0, 0.0), key=None
+    ) -> SceneState:
         """A resting state at a chosen pose (for tests, figures and parity checks)."""
         world = self.world_at(robot_xy, theta, ball_xy, key, ball_vel)
         k_noise, k_next = jax.random.split(world.key)
         obs = self.observe(self.poses(world), None, k_noise, params)
-        return SceneState(world=world.replace(key=k_next), obs=obs, event=jnp.int32(RUNNING),
-                          t=jnp.int32(0))
+        return SceneState(
+            world=world.replace(key=k_next), obs=obs, event=jnp.int32(RUNNING), t=jnp.int32(0)
+        )
 
     # --- step ------------------------------------------------------------------------
     def physics_tick(self, data: mjx.Data, command, params: MjxSceneParams) -> mjx.Data:
@@ -216,8 +247,9 @@ class MjxScene(Scene):
         model = self.model_for(params)
         left, right = wheel_targets(command, params)
         data = self.full_data(data).replace(ctrl=jnp.stack([left, right]).astype(data.ctrl.dtype))
-        data, _ = jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None,
-                               length=params.physics.substeps)
+        data, _ = jax.lax.scan(
+            lambda d, _: (mjx.step(model, d), None), data, None, length=params.physics.substeps
+        )
         return compact(data)
 
     def step(self, state: SceneState, primitive, params: MjxSceneParams) -> SceneState:
@@ -231,8 +263,9 @@ class MjxScene(Scene):
         t = state.t + 1
         event = timeout_event(self._paper.event(before, after, params), t, params.trial_ticks)
         # One tick of image-processing delay: the robot sees the pose it had before the step.
-        seen = jax.tree.map(lambda old, new: jnp.where(params.image_delay_ticks > 0, old, new),
-                            before, after)
+        seen = jax.tree.map(
+            lambda old, new: jnp.where(params.image_delay_ticks > 0, old, new), before, after
+        )
         k_noise, k_next = jax.random.split(world.key)
         obs = self.observe(seen, state.obs.side, k_noise, params)
         new = SceneState(world=MjxWorld(data=data, key=k_next), obs=obs, event=event, t=t)

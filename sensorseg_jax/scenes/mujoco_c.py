@@ -33,6 +33,7 @@ MuJoCo runs in float64 (the state is stored in float32 between ticks, like MJX's
 each tick's first substep starts the constraint solver cold (`mujoco.rollout` takes a
 warmstart in but gives none back; MJX carries `qacc_warmstart` across ticks).
 """
+
 from __future__ import annotations
 
 import copy
@@ -50,19 +51,55 @@ from mujoco import rollout
 from sensorseg_jax.params import ParamError
 from sensorseg_jax.pytree import is_concrete, pytree_dataclass
 from sensorseg_jax.scenes import register_scene
-from sensorseg_jax.scenes.mjcf import (MjxSceneParams, ModelIndex, apply_tunables, check_baked,
-                                       tunable_values, wheel_targets)
+from sensorseg_jax.scenes.mjcf import (
+    MjxSceneParams,
+    ModelIndex,
+    apply_tunables,
+    check_baked,
+    tunable_values,
+    wheel_targets,
+)
 from sensorseg_jax.scenes.mjx_scene import MjxScene
 
-TUNABLE_KEYS = ("timestep", "filter_lag", "wheel_friction", "ball_friction", "ball_damping",
-                "ball_com_offset")
+TUNABLE_KEYS = (
+    "timestep",
+    "filter_lag",
+    "wheel_friction",
+    "ball_friction",
+    "ball_damping",
+    "ball_com_offset",
+)
 # Names the engine reads or sets (ModelIndex, apply_tunables): an edited MJCF must keep them.
-REQUIRED_NAMES = ((mujoco.mjtObj.mjOBJ_JOINT, ("robot_x", "robot_y", "robot_z", "robot_yaw", "ball_x",
-                                               "ball_y", "ball_z", "ball_rot", "wheel_l", "wheel_r")),
-                  (mujoco.mjtObj.mjOBJ_BODY, ("robot", "ball")),
-                  (mujoco.mjtObj.mjOBJ_PAIR, ("wheel_l_floor", "wheel_r_floor", "ball_floor",
-                                              "ball_chassis", "ball_post_l", "ball_post_r")))
-MAX_MODEL_VARIANTS = 64   # distinct physics-param sets kept as C models
+REQUIRED_NAMES = (
+    (
+        mujoco.mjtObj.mjOBJ_JOINT,
+        (
+            "robot_x",
+            "robot_y",
+            "robot_z",
+            "robot_yaw",
+            "ball_x",
+            "ball_y",
+            "ball_z",
+            "ball_rot",
+            "wheel_l",
+            "wheel_r",
+        ),
+    ),
+    (mujoco.mjtObj.mjOBJ_BODY, ("robot", "ball")),
+    (
+        mujoco.mjtObj.mjOBJ_PAIR,
+        (
+            "wheel_l_floor",
+            "wheel_r_floor",
+            "ball_floor",
+            "ball_chassis",
+            "ball_post_l",
+            "ball_post_r",
+        ),
+    ),
+)
+MAX_MODEL_VARIANTS = 64  # distinct physics-param sets kept as C models
 
 
 @pytree_dataclass
@@ -78,15 +115,17 @@ def default_threads() -> int:
     """Cores this process may run on (what XLA's CPU client uses too)."""
     try:
         return len(os.sched_getaffinity(0))
-    except AttributeError:   # not Linux
+    except AttributeError:  # not Linux
         return os.cpu_count() or 1
 
 
 def check_threads(threads) -> int:
     threads = default_threads() if threads is None else threads
     if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
-        raise ParamError(f"threads={threads!r} must be an int >= 1 (C MuJoCo rollout threads; "
-                         f"None: the {default_threads()} cores this process may use)")
+        raise ParamError(
+            f"threads={threads!r} must be an int >= 1 (C MuJoCo rollout threads; "
+            f"None: the {default_threads()} cores this process may use)"
+        )
     return int(threads)
 
 
@@ -95,19 +134,30 @@ def load_model(mjcf: str | os.PathLike) -> mujoco.MjModel:
     text = isinstance(mjcf, str) and mjcf.lstrip().startswith("<")
     where = "the MJCF text" if text else f"the MJCF file {os.fspath(mjcf)!r}"
     try:
-        model = (mujoco.MjModel.from_xml_string(mjcf) if text
-                 else mujoco.MjModel.from_xml_path(os.fspath(mjcf)))
+        model = (
+            mujoco.MjModel.from_xml_string(mjcf)
+            if text
+            else mujoco.MjModel.from_xml_path(os.fspath(mjcf))
+        )
     except ValueError as err:
         raise ParamError(f"mujoco_c: MuJoCo could not load {where}: {err}") from err
-    missing = [name for kind, names in REQUIRED_NAMES for name in names
-               if mujoco.mj_name2id(model, kind, name) < 0]
+    missing = [
+        name
+        for kind, names in REQUIRED_NAMES
+        for name in names
+        if mujoco.mj_name2id(model, kind, name) < 0
+    ]
     if missing:
-        raise ParamError(f"mujoco_c: {where} lacks the soccer scene's {', '.join(missing)} "
-                         f"(build it from mjcf.build_mjcf and keep its names)")
+        raise ParamError(
+            f"mujoco_c: {where} lacks the soccer scene's {', '.join(missing)} "
+            f"(build it from mjcf.build_mjcf and keep its names)"
+        )
     nstate = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
     if model.nu != 2 or nstate != 1 + model.nq + model.nv + model.na:
-        raise ParamError(f"mujoco_c: {where} must have the two wheel actuators and no plugin or "
-                         f"history state (nu={model.nu}, state size {nstate})")
+        raise ParamError(
+            f"mujoco_c: {where} must have the two wheel actuators and no plugin or "
+            f"history state (nu={model.nu}, state size {nstate})"
+        )
     return model
 
 
@@ -121,15 +171,20 @@ class MujocoCScene(MjxScene):
 
     name = "mujoco_c"
 
-    def __init__(self, params: MjxSceneParams | None = None, standin: bool = False,
-                 primitive_set: str | None = None, threads: int | None = None,
-                 mjcf: str | os.PathLike | None = None):
+    def __init__(
+        self,
+        params: MjxSceneParams | None = None,
+        standin: bool = False,
+        primitive_set: str | None = None,
+        threads: int | None = None,
+        mjcf: str | os.PathLike | None = None,
+    ):
         self.threads = check_threads(threads)
         super().__init__(params, standin, primitive_set)
-        self.model = None   # no MJX model: C MuJoCo steps self.mj_model
+        self.model = None  # no MJX model: C MuJoCo steps self.mj_model
         if mjcf is not None:
             self.mj_model = load_model(mjcf)
-            apply_tunables(self.mj_model, tunable_values(self.params))   # params rule, as on MJX
+            apply_tunables(self.mj_model, tunable_values(self.params))  # params rule, as on MJX
             self.index = ModelIndex.of(self.mj_model)
             self._rest_qpos = self._settled_qpos()
         m = self.mj_model
@@ -158,9 +213,16 @@ class MujocoCScene(MjxScene):
         ctrl = jnp.stack([left, right]).astype(jnp.float32)
         shapes = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, jnp.float32), data)
         host = functools.partial(self._host_tick, int(params.physics.substeps))
-        qpos, qvel, act = jax.pure_callback(host, (shapes.qpos, shapes.qvel, shapes.act), data.qpos,
-                                            data.qvel, data.act, ctrl, _tunable_vector(params),
-                                            vmap_method="expand_dims")
+        qpos, qvel, act = jax.pure_callback(
+            host,
+            (shapes.qpos, shapes.qvel, shapes.act),
+            data.qpos,
+            data.qvel,
+            data.act,
+            ctrl,
+            _tunable_vector(params),
+            vmap_method="expand_dims",
+        )
         return CData(qpos=qpos, qvel=qvel, act=act)
 
     def step_command(self, state, command, params: MjxSceneParams):
@@ -177,7 +239,7 @@ class MujocoCScene(MjxScene):
         model = copy.deepcopy(self.mj_model)
         apply_tunables(model, dict(zip(TUNABLE_KEYS, row.astype(np.float64))))
         if len(self._variants) >= MAX_MODEL_VARIANTS:
-            del self._variants[1]   # keep the scene's own model
+            del self._variants[1]  # keep the scene's own model
         self._variants.append((row.copy(), model))
         return model
 
@@ -194,18 +256,19 @@ class MujocoCScene(MjxScene):
         arrays = [np.asarray(a) for a in (qpos, qvel, act, ctrl, tun)]
         lead = np.broadcast_shapes(*(a.shape[:-1] for a in arrays))
         n = int(np.prod(lead, dtype=np.int64))
-        shared = arrays[4].reshape(-1, arrays[4].shape[-1])   # physics params: usually one set
-        qpos, qvel, act, ctrl, tun = (np.broadcast_to(a, lead + a.shape[-1:]).reshape(n, a.shape[-1])
-                                      for a in arrays)
+        shared = arrays[4].reshape(-1, arrays[4].shape[-1])  # physics params: usually one set
+        qpos, qvel, act, ctrl, tun = (
+            np.broadcast_to(a, lead + a.shape[-1:]).reshape(n, a.shape[-1]) for a in arrays
+        )
         nq, nv, na = self.sizes
         out = np.concatenate([qpos, qvel, act], axis=1).astype(np.float32)
         live = np.flatnonzero(np.all(np.isfinite(ctrl), axis=1))
         if live.size:
-            state0 = np.zeros((live.size, self._nstate))   # time 0, qpos, qvel, act
+            state0 = np.zeros((live.size, self._nstate))  # time 0, qpos, qvel, act
             state0[:, 1:] = out[live]
             control = np.repeat(ctrl[live, None, :].astype(np.float64), substeps, axis=1)
             states = np.empty((live.size, substeps, self._nstate))
-            with self._lock:   # the MjData and the model cache are shared by concurrent callbacks
+            with self._lock:  # the MjData and the model cache are shared by concurrent callbacks
                 models = self._models(shared if len(shared) == 1 else tun[live])
                 t0 = time.perf_counter()
                 self._pool.rollout(models, self._datas, state0, control, state=states)

@@ -8,6 +8,7 @@ is open or walled (`walls`). The robot sees the world
 through `sensing.camera` one tick late. Field centred at the origin, goal at
 y = +field_size / 2.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -17,26 +18,42 @@ import jax.numpy as jnp
 
 from sensorseg_jax.params import ParamError, SoccerParams
 from sensorseg_jax.pytree import pytree_dataclass
-from sensorseg_jax.scenes.base import (BALL_OUT, GOAL, ROBOT_OUT, RUNNING, Scene, SceneState,
-                                       freeze_if_done, pooled_rejection, timeout_event)
+from sensorseg_jax.scenes.base import (
+    BALL_OUT,
+    GOAL,
+    ROBOT_OUT,
+    RUNNING,
+    Scene,
+    SceneState,
+    freeze_if_done,
+    pooled_rejection,
+    timeout_event,
+)
 from sensorseg_jax.sensing.camera import FEATURE_NAMES, FEATURE_RANGES, project_scene, update_memory
 
 # (left, right) wheel commands in units of max_speed.
 PRIMITIVE_SETS = {
-    "pws8": (("forward", (1, 1)), ("backward", (-1, -1)), ("fwd_left", (0, 1)),
-             ("fwd_right", (1, 0)), ("back_left", (0, -1)), ("back_right", (-1, 0)),
-             ("spin_left", (-1, 1)), ("spin_right", (1, -1))),
+    "pws8": (
+        ("forward", (1, 1)),
+        ("backward", (-1, -1)),
+        ("fwd_left", (0, 1)),
+        ("fwd_right", (1, 0)),
+        ("back_left", (0, -1)),
+        ("back_right", (-1, 0)),
+        ("spin_left", (-1, 1)),
+        ("spin_right", (1, -1)),
+    ),
 }
 PRIMITIVE_SETS["pws9"] = PRIMITIVE_SETS["pws8"] + (("stop", (0, 0)),)
 
 
 @pytree_dataclass
 class SoccerWorld:
-    robot_xy: jnp.ndarray   # f32[2] robot centre
-    theta: jnp.ndarray      # f32 heading (rad), 0 = +x, pi/2 = towards the goal
-    wheels: jnp.ndarray     # f32[2] actual (left, right) wheel speeds, m/s
-    ball_xy: jnp.ndarray    # f32[2]
-    ball_vel: jnp.ndarray   # f32[2]
+    robot_xy: jnp.ndarray  # f32[2] robot centre
+    theta: jnp.ndarray  # f32 heading (rad), 0 = +x, pi/2 = towards the goal
+    wheels: jnp.ndarray  # f32[2] actual (left, right) wheel speeds, m/s
+    ball_xy: jnp.ndarray  # f32[2]
+    ball_vel: jnp.ndarray  # f32[2]
     # heading_cos_sin(theta), derived, never set by hand (`make_world`, `replace` keep it). XLA on
     # CPU would recompute the reduction and series in every fusion that uses them; stored with
     # the state they are computed once per tick (measured: docs/results.md, Performance).
@@ -56,8 +73,15 @@ class SoccerWorld:
 
 def make_world(robot_xy, theta, wheels, ball_xy, ball_vel) -> SoccerWorld:
     c, s = heading_cos_sin(theta)
-    return SoccerWorld(robot_xy=robot_xy, theta=theta, wheels=wheels, ball_xy=ball_xy, ball_vel=ball_vel,
-                       cos_theta=c, sin_theta=s)
+    return SoccerWorld(
+        robot_xy=robot_xy,
+        theta=theta,
+        wheels=wheels,
+        ball_xy=ball_xy,
+        ball_vel=ball_vel,
+        cos_theta=c,
+        sin_theta=s,
+    )
 
 
 def wheel_commands(primitive_set: str):
@@ -113,10 +137,18 @@ def collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params, cos_sin=None):
     touching = inside | (dist < radius)
     hit = touching & (approach < 0)
     push = (1.0 + params.ball_restitution) * approach
-    new_vel = jnp.stack([jnp.where(hit, ball_vel[0] - push * nwx, ball_vel[0]),
-                         jnp.where(hit, ball_vel[1] - push * nwy, ball_vel[1])])
-    new_xy = jnp.stack([jnp.where(touching, robot_xy[0] + awx + radius * nwx, ball_xy[0]),
-                        jnp.where(touching, robot_xy[1] + awy + radius * nwy, ball_xy[1])])
+    new_vel = jnp.stack(
+        [
+            jnp.where(hit, ball_vel[0] - push * nwx, ball_vel[0]),
+            jnp.where(hit, ball_vel[1] - push * nwy, ball_vel[1]),
+        ]
+    )
+    new_xy = jnp.stack(
+        [
+            jnp.where(touching, robot_xy[0] + awx + radius * nwx, ball_xy[0]),
+            jnp.where(touching, robot_xy[1] + awy + radius * nwy, ball_xy[1]),
+        ]
+    )
     return new_xy, new_vel
 
 
@@ -186,14 +218,22 @@ class PaperScene(Scene):
         return project_scene(world.robot_xy, world.theta, world.ball_xy, params)
 
     def _state(self, world, prev_side, event, t, params):
-        return SceneState(world=world, obs=update_memory(prev_side, self.view(world, params)),
-                          event=jnp.asarray(event, jnp.int32), t=jnp.asarray(t, jnp.int32))
+        return SceneState(
+            world=world,
+            obs=update_memory(prev_side, self.view(world, params)),
+            event=jnp.asarray(event, jnp.int32),
+            t=jnp.asarray(t, jnp.int32),
+        )
 
     def state_at(self, robot_xy, theta, ball_xy, params, ball_vel=(0.0, 0.0)) -> SceneState:
         """A resting state at a chosen pose (for tests, figures and parity checks)."""
-        world = make_world(robot_xy=jnp.asarray(robot_xy, jnp.float32), theta=jnp.asarray(theta, jnp.float32),
-                           wheels=jnp.zeros(2), ball_xy=jnp.asarray(ball_xy, jnp.float32),
-                           ball_vel=jnp.asarray(ball_vel, jnp.float32))
+        world = make_world(
+            robot_xy=jnp.asarray(robot_xy, jnp.float32),
+            theta=jnp.asarray(theta, jnp.float32),
+            wheels=jnp.zeros(2),
+            ball_xy=jnp.asarray(ball_xy, jnp.float32),
+            ball_vel=jnp.asarray(ball_vel, jnp.float32),
+        )
         return self._state(world, None, RUNNING, 0, params)
 
     # --- reset ---------------------------------------------------------------------
@@ -207,10 +247,14 @@ class PaperScene(Scene):
             theta=jax.random.uniform(k_theta, (), minval=-jnp.pi, maxval=jnp.pi),
             wheels=jnp.zeros(2),
             ball_xy=jax.random.uniform(k_ball, (2,), minval=-ball_room, maxval=ball_room),
-            ball_vel=jnp.zeros(2))
+            ball_vel=jnp.zeros(2),
+        )
 
     def _acceptable(self, world, params, observed):
-        clear = ball_robot_gap(world.robot_xy, world.theta, world.ball_xy, params) > 0.5 * params.ball_diameter + 0.01
+        clear = (
+            ball_robot_gap(world.robot_xy, world.theta, world.ball_xy, params)
+            > 0.5 * params.ball_diameter + 0.01
+        )
         if not observed:
             return clear
         return clear & jnp.all(self.view(world, params).visible)
@@ -220,20 +264,29 @@ class PaperScene(Scene):
 
         observed=True (the paper's starts): ball and goal both in view.
         """
+
         def draw(carry):
             k, _ = carry
             k, sub = jax.random.split(k)
             return k, self._draw_world(sub, params)
 
         init = draw((key, self._draw_world(key, params)))
-        _, world = jax.lax.while_loop(lambda c: ~self._acceptable(c[1], params, observed), draw, init)
+        _, world = jax.lax.while_loop(
+            lambda c: ~self._acceptable(c[1], params, observed), draw, init
+        )
         return self._state(world, None, RUNNING, 0, params)
 
-    def reset_batch(self, key, params: SoccerParams, num_envs: int, observed: bool = True) -> SceneState:
+    def reset_batch(
+        self, key, params: SoccerParams, num_envs: int, observed: bool = True
+    ) -> SceneState:
         """`num_envs` starts from the same distribution as `reset`, sampled in flat pools."""
-        worlds = pooled_rejection(lambda k: self._draw_world(k, params),
-                                  lambda w: self._acceptable(w, params, observed),
-                                  key, num_envs, proposals=min(max(32 * num_envs, 4096), 1 << 18))
+        worlds = pooled_rejection(
+            lambda k: self._draw_world(k, params),
+            lambda w: self._acceptable(w, params, observed),
+            key,
+            num_envs,
+            proposals=min(max(32 * num_envs, 4096), 1 << 18),
+        )
         return jax.vmap(lambda w: self._state(w, None, RUNNING, 0, params))(worlds)
 
     # --- step ----------------------------------------------------------------------
@@ -247,18 +300,30 @@ class PaperScene(Scene):
         omega = (wr - wl) / params.wheel_base
         half_turn = 0.5 * omega * dt
         c_mid, s_mid = rotate_cos_sin((world.cos_theta, world.sin_theta), half_turn)  # mid-substep
-        robot_xy = jnp.stack([world.robot_xy[0] + v * dt * c_mid,
-                              world.robot_xy[1] + v * dt * s_mid])
+        robot_xy = jnp.stack(
+            [world.robot_xy[0] + v * dt * c_mid, world.robot_xy[1] + v * dt * s_mid]
+        )
         cos_sin = rotate_cos_sin((c_mid, s_mid), half_turn)
         theta = world.theta + omega * dt
-        theta = jnp.where(theta > jnp.pi, theta - 2 * jnp.pi, jnp.where(theta < -jnp.pi, theta + 2 * jnp.pi, theta))
+        theta = jnp.where(
+            theta > jnp.pi,
+            theta - 2 * jnp.pi,
+            jnp.where(theta < -jnp.pi, theta + 2 * jnp.pi, theta),
+        )
         ball_xy = world.ball_xy + world.ball_vel * dt
         ball_vel = world.ball_vel * params.ball_decay ** (dt / params.ball_decay_period)
         ball_xy, ball_vel = collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params, cos_sin)
         if params.walls:
             robot_xy, ball_xy, ball_vel = hold_inside_walls(robot_xy, ball_xy, ball_vel, params)
-        return SoccerWorld(robot_xy=robot_xy, theta=theta, wheels=jnp.stack([wl, wr]),
-                           ball_xy=ball_xy, ball_vel=ball_vel, cos_theta=cos_sin[0], sin_theta=cos_sin[1])
+        return SoccerWorld(
+            robot_xy=robot_xy,
+            theta=theta,
+            wheels=jnp.stack([wl, wr]),
+            ball_xy=ball_xy,
+            ball_vel=ball_vel,
+            cos_theta=cos_sin[0],
+            sin_theta=cos_sin[1],
+        )
 
     def event(self, before: SoccerWorld, after: SoccerWorld, params: SoccerParams):
         half = 0.5 * params.field_size
@@ -271,13 +336,16 @@ class PaperScene(Scene):
         # is a slow loop on XLA CPU (docs/results.md, Performance).
         ball_out = (jnp.abs(after.ball_xy[0]) > half) | (jnp.abs(after.ball_xy[1]) > half)
         robot_out = (jnp.abs(after.robot_xy[0]) > half) | (jnp.abs(after.robot_xy[1]) > half)
-        return jnp.where(goal, GOAL, jnp.where(ball_out, BALL_OUT,
-                                               jnp.where(robot_out, ROBOT_OUT, RUNNING)))
+        return jnp.where(
+            goal, GOAL, jnp.where(ball_out, BALL_OUT, jnp.where(robot_out, ROBOT_OUT, RUNNING))
+        )
 
     def step(self, state: SceneState, primitive, params: SoccerParams) -> SceneState:
         # (left, right) as two [B] lookups under vmap: faster than one [B, 2] gather and its split.
-        command = (self.wheel_table[:, 0][primitive] * params.max_speed,
-                   self.wheel_table[:, 1][primitive] * params.max_speed)
+        command = (
+            self.wheel_table[:, 0][primitive] * params.max_speed,
+            self.wheel_table[:, 1][primitive] * params.max_speed,
+        )
         world = state.world
         for _ in range(params.substeps):
             world = self._substep(world, command, params)
@@ -285,9 +353,16 @@ class PaperScene(Scene):
         t = state.t + 1
         event = timeout_event(self.event(state.world, world, params), t, params.trial_ticks)
         # One tick of image-processing delay: the robot sees the pose it had before the step.
-        seen = jax.tree.map(lambda old, new: jnp.where(params.image_delay_ticks > 0, old, new), state.world, world)
-        view = project_scene(seen.robot_xy, seen.theta, seen.ball_xy, params,
-                             cos_sin=(seen.cos_theta, seen.sin_theta))
+        seen = jax.tree.map(
+            lambda old, new: jnp.where(params.image_delay_ticks > 0, old, new), state.world, world
+        )
+        view = project_scene(
+            seen.robot_xy,
+            seen.theta,
+            seen.ball_xy,
+            params,
+            cos_sin=(seen.cos_theta, seen.sin_theta),
+        )
         obs = update_memory(state.obs.side, view)
         new = SceneState(world=world, obs=obs, event=event, t=t)
         return freeze_if_done(state, new)

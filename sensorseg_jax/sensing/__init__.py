@@ -1,7 +1,21 @@
 """Sensing: what the robot observes (the observation pytree and the camera model)."""
-from sensorseg_jax.sensing.obs import Obs, lost_code, num_lost_codes
-from sensorseg_jax.sensing.camera import (FEATURE_NAMES, FEATURE_RANGES, CameraView,
-                                          project_scene, update_memory)
 
-__all__ = ["Obs", "lost_code", "num_lost_codes", "FEATURE_NAMES", "FEATURE_RANGES",
-           "CameraView", "project_scene", "update_memory"]
+from sensorseg_jax.sensing.camera import (
+    FEATURE_NAMES,
+    FEATURE_RANGES,
+    CameraView,
+    project_scene,
+    update_memory,
+)
+from sensorseg_jax.sensing.obs import Obs, lost_code, num_lost_codes
+
+__all__ = [
+    "Obs",
+    "lost_code",
+    "num_lost_codes",
+    "FEATURE_NAMES",
+    "FEATURE_RANGES",
+    "CameraView",
+    "project_scene",
+    "update_memory",
+]

@@ -10,6 +10,7 @@ x3  goal size: mean projected height of its two ends in the image (a post, or th
 x4  goal position: mean u of the two ends
 x5  goal orientation: (h_left - h_right) / x3
 """
+
 from __future__ import annotations
 
 import jax.numpy as jnp
@@ -17,8 +18,13 @@ import jax.numpy as jnp
 from sensorseg_jax.pytree import pytree_dataclass
 from sensorseg_jax.sensing.obs import Obs
 
-FEATURE_NAMES = ("ball size x1", "ball position x2", "goal size x3",
-                 "goal position x4", "goal orientation x5")
+FEATURE_NAMES = (
+    "ball size x1",
+    "ball position x2",
+    "goal size x3",
+    "goal position x4",
+    "goal orientation x5",
+)
 # Nominal ranges (paper's text) used for scales, plots and the hand-designed grid.
 FEATURE_RANGES = ((0.0, 270.0), (-270.0, 270.0), (0.0, 480.0), (-256.0, 256.0), (-1.0, 1.0))
 
@@ -27,8 +33,8 @@ FEATURE_RANGES = ((0.0, 270.0), (-270.0, 270.0), (0.0, 480.0), (-256.0, 256.0), 
 class CameraView:
     """Features of one frame before the lost-side memory is applied."""
 
-    x: jnp.ndarray            # f32[5], zeros for objects not in view
-    visible: jnp.ndarray      # bool[2]: ball, goal
+    x: jnp.ndarray  # f32[5], zeros for objects not in view
+    visible: jnp.ndarray  # bool[2]: ball, goal
     bearing_side: jnp.ndarray  # i32[2]: -1 / +1 by the sign of the lateral offset
 
 
@@ -50,9 +56,11 @@ def _ball_features(robot_xy, theta, ball_xy, params, cos_sin=None):
     u = f * lateral / safe
     v = f * (radius - cam.height) / safe
     r_px = f * radius / safe
-    visible = ((depth > cam.near)
-               & (jnp.abs(u) - r_px < 0.5 * cam.image_width)
-               & (jnp.abs(v) - r_px < 0.5 * cam.image_height))
+    visible = (
+        (depth > cam.near)
+        & (jnp.abs(u) - r_px < 0.5 * cam.image_width)
+        & (jnp.abs(v) - r_px < 0.5 * cam.image_height)
+    )
     return 2.0 * r_px, u, visible, lateral
 
 
@@ -79,12 +87,16 @@ def _goal_features(robot_xy, theta, params, cos_sin=None):
     half_w, half_h = 0.5 * cam.image_width, 0.5 * cam.image_height
     k = half_w / f  # tan of the horizontal half-angle
     y_line = 0.5 * params.field_size
-    posts = jnp.array([[-0.5, 0.0], [0.5, 0.0]]) * params.goal_width + jnp.array([0.0, 1.0]) * y_line
+    posts = (
+        jnp.array([[-0.5, 0.0], [0.5, 0.0]]) * params.goal_width + jnp.array([0.0, 1.0]) * y_line
+    )
     lat, dep = to_camera(robot_xy, theta, posts, cos_sin)
     # Inside the horizontal frustum and in front: k*Z - X >= 0, k*Z + X >= 0, Z - near >= 0.
-    constraints = [(k * dep[0] - lat[0], k * dep[1] - lat[1]),
-                   (k * dep[0] + lat[0], k * dep[1] + lat[1]),
-                   (dep[0] - cam.near, dep[1] - cam.near)]
+    constraints = [
+        (k * dep[0] - lat[0], k * dep[1] - lat[1]),
+        (k * dep[0] + lat[0], k * dep[1] + lat[1]),
+        (dep[0] - cam.near, dep[1] - cam.near),
+    ]
     lo, hi = _clip_interval(constraints)
     visible = hi - lo > 1e-6
     t = jnp.stack([lo, hi])
@@ -111,9 +123,15 @@ def project_scene(robot_xy, theta, ball_xy, params, cos_sin=None) -> CameraView:
     """
     x1, x2, ball_vis, ball_lat = _ball_features(robot_xy, theta, ball_xy, params, cos_sin)
     x3, x4, x5, goal_vis, goal_lat = _goal_features(robot_xy, theta, params, cos_sin)
-    x = jnp.stack([jnp.where(ball_vis, x1, 0.0), jnp.where(ball_vis, x2, 0.0),
-                   jnp.where(goal_vis, x3, 0.0), jnp.where(goal_vis, x4, 0.0),
-                   jnp.where(goal_vis, x5, 0.0)]).astype(jnp.float32)
+    x = jnp.stack(
+        [
+            jnp.where(ball_vis, x1, 0.0),
+            jnp.where(ball_vis, x2, 0.0),
+            jnp.where(goal_vis, x3, 0.0),
+            jnp.where(goal_vis, x4, 0.0),
+            jnp.where(goal_vis, x5, 0.0),
+        ]
+    ).astype(jnp.float32)
     visible = jnp.stack([ball_vis, goal_vis])
     bearing = jnp.where(jnp.stack([ball_lat, goal_lat]) < 0, -1, 1).astype(jnp.int32)
     return CameraView(x=x, visible=visible, bearing_side=bearing)
@@ -147,7 +165,9 @@ def seen_through(scene, starts, params):
     from sensorseg_jax.params import ParamError
 
     if getattr(scene, "name", None) != "paper":
-        raise ParamError(f"seen_through: the scene {getattr(scene, 'name', scene)!r} has no analytic camera "
-                         f"to re-project through (the paper scene only)")
+        raise ParamError(
+            f"seen_through: the scene {getattr(scene, 'name', scene)!r} has no analytic camera "
+            f"to re-project through (the paper scene only)"
+        )
     obs = jax.jit(jax.vmap(lambda w: update_memory(None, scene.view(w, params))))(starts.world)
     return starts.replace(obs=obs)

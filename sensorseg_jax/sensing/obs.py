@@ -1,4 +1,5 @@
 """The observation every scene hands to every method."""
+
 from __future__ import annotations
 
 import jax.numpy as jnp
@@ -30,7 +31,7 @@ class Obs:
 
 def num_lost_codes(num_objects: int) -> int:
     """Each object is visible, lost left or lost right: 3**k codes, 0 = all visible."""
-    return 3 ** num_objects
+    return 3**num_objects
 
 
 def lost_code(obs: Obs):

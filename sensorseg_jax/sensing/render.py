@@ -15,6 +15,7 @@ Image coordinates as in `sensing.camera`: origin at the image centre, u to the
 right, v up, in pixels. This module takes MuJoCo models only; it knows nothing of
 the scenes (the caller says which geom groups to hide, e.g. the robot's own body).
 """
+
 from __future__ import annotations
 
 import functools
@@ -25,7 +26,7 @@ import numpy as np
 
 from sensorseg_jax import _gl_env
 
-MIN_BALL_PIXELS = 4    # fewer red pixels than this: the ball is not seen
+MIN_BALL_PIXELS = 4  # fewer red pixels than this: the ball is not seen
 MIN_GOAL_PIXELS = 2
 
 
@@ -72,8 +73,10 @@ def gl_unavailable(backend: str | None = None) -> str | None:
         finally:
             context.free()
     except Exception as err:
-        raise RuntimeError(f"MUJOCO_GL={backend}: the GL libraries load but no offscreen context can be made "
-                           f"({type(err).__name__}: {err})") from err
+        raise RuntimeError(
+            f"MUJOCO_GL={backend}: the GL libraries load but no offscreen context can be made "
+            f"({type(err).__name__}: {err})"
+        ) from err
     return None
 
 
@@ -89,11 +92,14 @@ def _gl_context(width: int, height: int):
 class CameraRenderer:
     """Offscreen RGB renders of one named camera; hidden_groups are geom groups not drawn."""
 
-    def __init__(self, model: mujoco.MjModel, camera: str, width: int, height: int,
-                 hidden_groups=()):
+    def __init__(
+        self, model: mujoco.MjModel, camera: str, width: int, height: int, hidden_groups=()
+    ):
         if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
-            raise ValueError(f"{width}x{height} exceeds the model's offscreen buffer "
-                             f"{model.vis.global_.offwidth}x{model.vis.global_.offheight}")
+            raise ValueError(
+                f"{width}x{height} exceeds the model's offscreen buffer "
+                f"{model.vis.global_.offwidth}x{model.vis.global_.offheight}"
+            )
         cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
         if cam_id < 0:
             raise ValueError(f"no camera named {camera!r} in the model")
@@ -115,8 +121,15 @@ class CameraRenderer:
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """uint8[height, width, 3], row 0 at the top. Call mj_forward (or step) first."""
         self._gl.make_current()
-        mujoco.mjv_updateScene(self.model, data, self._option, None, self._camera,
-                               mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        mujoco.mjv_updateScene(
+            self.model,
+            data,
+            self._option,
+            None,
+            self._camera,
+            mujoco.mjtCatBit.mjCAT_ALL,
+            self._scene,
+        )
         mujoco.mjr_render(self._rect, self._scene, self._context)
         mujoco.mjr_readPixels(self._rgb, None, self._rect, self._context)
         return np.flipud(self._rgb).copy()
@@ -150,10 +163,10 @@ def _edge_points(mask: np.ndarray):
     an edge sits on the border between two pixels, which keeps the fit unbiased.
     """
     h, w = mask.shape
-    rows, cols = np.nonzero(mask[:, :-1] != mask[:, 1:])        # between col j and j+1
+    rows, cols = np.nonzero(mask[:, :-1] != mask[:, 1:])  # between col j and j+1
     u_h = cols + 1.0 - 0.5 * w
     v_h = 0.5 * h - rows - 0.5
-    rows2, cols2 = np.nonzero(mask[:-1, :] != mask[1:, :])      # between row i and i+1
+    rows2, cols2 = np.nonzero(mask[:-1, :] != mask[1:, :])  # between row i and i+1
     u_v = cols2 + 0.5 - 0.5 * w
     v_v = 0.5 * h - rows2 - 1.0
     return np.concatenate([u_h, u_v]), np.concatenate([v_h, v_v])
@@ -179,9 +192,13 @@ def ball_from_mask(red: np.ndarray):
         return False, 0.0, 0.0
     u, v = _edge_points(red)
     circle = fit_circle(u, v)
-    if circle is None:   # too small to fit: centroid and the equal-area diameter
+    if circle is None:  # too small to fit: centroid and the equal-area diameter
         rows, cols = np.nonzero(red)
-        return True, float(2 * np.sqrt(red.sum() / np.pi)), float(cols.mean() + 0.5 - 0.5 * red.shape[1])
+        return (
+            True,
+            float(2 * np.sqrt(red.sum() / np.pi)),
+            float(cols.mean() + 0.5 - 0.5 * red.shape[1]),
+        )
     uc, _, radius = circle
     return True, 2.0 * radius, float(uc)
 
@@ -194,7 +211,7 @@ def goal_from_mask(blue: np.ndarray):
     if blue.sum() < MIN_GOAL_PIXELS or cols.size == 0:
         return False, 0.0, 0.0, 0.0
 
-    def height(col):   # vertical extent of blue in the column (robust to a gap, e.g. the ball)
+    def height(col):  # vertical extent of blue in the column (robust to a gap, e.g. the ball)
         rows = np.nonzero(blue[:, col])[0]
         return float(rows.max() - rows.min() + 1)
 
@@ -214,5 +231,13 @@ def pixel_features(rgb: np.ndarray):
     return x, np.array([ball_vis, goal_vis])
 
 
-__all__ = ["CameraRenderer", "gl_unavailable", "colour_masks", "fit_circle", "ball_from_mask", "goal_from_mask",
-           "pixel_features", "MIN_BALL_PIXELS"]
+__all__ = [
+    "CameraRenderer",
+    "gl_unavailable",
+    "colour_masks",
+    "fit_circle",
+    "ball_from_mask",
+    "goal_from_mask",
+    "pixel_features",
+    "MIN_BALL_PIXELS",
+]

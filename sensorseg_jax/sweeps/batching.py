@@ -12,6 +12,7 @@ and the jitted vmap is partitioned by XLA. Members never interact, so a member's
 result does not depend on the others (up to float reassociation that a different
 batch size may bring).
 """
+
 from __future__ import annotations
 
 from typing import Callable, Sequence
@@ -34,8 +35,10 @@ def same_structure(trees) -> bool:
 def stack(trees: Sequence):
     """[tree, ...] -> one tree with a leading batch axis."""
     if not same_structure(trees):
-        raise ValueError("cannot stack configs whose static fields differ: "
-                         f"{sorted({str(structure(t)) for t in trees})[:2]}")
+        raise ValueError(
+            "cannot stack configs whose static fields differ: "
+            f"{sorted({str(structure(t)) for t in trees})[:2]}"
+        )
     return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
 
 

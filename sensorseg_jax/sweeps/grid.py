@@ -27,6 +27,7 @@ its dots; an unquoted dotted key makes nested tables, which are flattened back t
 the same dotted path). A list value is always an axis; to set a list-valued field,
 wrap it in another list (one axis value). No [[sweep]] block = one point per seed.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -45,15 +46,15 @@ class Point:
 
     overrides: dict[str, Any]
     seed: int
-    block: int = 0                  # which [[sweep]] block it came from
-    swept: tuple[str, ...] = ()     # that block's axes (the keys that vary)
+    block: int = 0  # which [[sweep]] block it came from
+    swept: tuple[str, ...] = ()  # that block's axes (the keys that vary)
 
 
 @dataclasses.dataclass(frozen=True)
 class Grid:
     points: list[Point]
     seeds: list[int]
-    blocks: list[dict[str, Any]]    # each block's axes (lists) and fixed values, flattened
+    blocks: list[dict[str, Any]]  # each block's axes (lists) and fixed values, flattened
     base: dict[str, Any]
     name: str | None = None
     experiment: str | None = None
@@ -89,10 +90,14 @@ KNOWN_KEYS = ("name", "experiment", "seeds", "batch_size", "base", "smoke", "swe
 def _check_structure(spec) -> None:
     """The shape of a grid: known top-level keys, tables where tables belong (values are checked later)."""
     if not isinstance(spec, dict):
-        raise ParamError(f"grid: expected a table (a JSON object) at the top, got {type(spec).__name__}")
+        raise ParamError(
+            f"grid: expected a table (a JSON object) at the top, got {type(spec).__name__}"
+        )
     unknown = set(spec) - set(KNOWN_KEYS)
     if unknown:
-        raise ParamError(f"grid: unknown top-level keys {sorted(unknown)}; expected some of {list(KNOWN_KEYS)}")
+        raise ParamError(
+            f"grid: unknown top-level keys {sorted(unknown)}; expected some of {list(KNOWN_KEYS)}"
+        )
     for key in ("name", "experiment"):
         if key in spec and not isinstance(spec[key], str):
             raise ParamError(f"grid: {key}={spec[key]!r} must be a string")
@@ -125,8 +130,15 @@ def parse_grid(spec: dict, seeds_override: list[int] | None = None, smoke: bool 
             overrides = {**base, **fixed, **dict(zip(axes, combo))}
             for seed in seeds:
                 points.append(Point(overrides=overrides, seed=seed, block=b, swept=tuple(axes)))
-    return Grid(points=points, seeds=seeds, blocks=blocks, base=base, name=spec.get("name"),
-                experiment=spec.get("experiment"), batch_size=batch_size)
+    return Grid(
+        points=points,
+        seeds=seeds,
+        blocks=blocks,
+        base=base,
+        name=spec.get("name"),
+        experiment=spec.get("experiment"),
+        batch_size=batch_size,
+    )
 
 
 def read_grid_file(path: str | Path) -> dict:
@@ -144,7 +156,9 @@ def read_grid_file(path: str | Path) -> dict:
         raise ParamError(f"grid file {path}: malformed {path.suffix[1:].upper()}: {err}") from err
 
 
-def check_grid(spec: dict, resolve, seeds_override: list[int] | None = None, smoke: bool = False) -> None:
+def check_grid(
+    spec: dict, resolve, seeds_override: list[int] | None = None, smoke: bool = False
+) -> None:
     """Validate a whole grid before anything runs: `[base]`, `[smoke]` and every `[[sweep]]` point.
 
     `resolve(overrides, smoke)` builds (and validates) the experiment's config from
@@ -177,8 +191,9 @@ def check_grid(spec: dict, resolve, seeds_override: list[int] | None = None, smo
                 raise ParamError(f"grid {where}: {err}") from err
 
 
-def load_grid(path: str | Path, seeds_override: list[int] | None = None, smoke: bool = False,
-              resolve=None) -> Grid:
+def load_grid(
+    path: str | Path, seeds_override: list[int] | None = None, smoke: bool = False, resolve=None
+) -> Grid:
     """Read a grid file (.toml or .json) and expand it into points; with `resolve`, `check_grid` it first."""
     spec = read_grid_file(path)
     try:
@@ -198,8 +213,10 @@ def _coerce(path: str, old, new):
             raise ParamError(f"{path}={new!r}: expected {type(old).__name__}")
         return new
     if dataclasses.is_dataclass(old) and not dataclasses.is_dataclass(new):
-        raise ParamError(f"{path}={new!r}: expected a table of {type(old).__name__} fields, "
-                         f"e.g. {path}.{dataclasses.fields(old)[0].name}")
+        raise ParamError(
+            f"{path}={new!r}: expected a table of {type(old).__name__} fields, "
+            f"e.g. {path}.{dataclasses.fields(old)[0].name}"
+        )
     if isinstance(old, float) and isinstance(new, int):
         return float(new)
     if isinstance(old, (int, float, str)) and not isinstance(new, type(old)):

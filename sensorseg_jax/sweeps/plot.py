@@ -1,5 +1,6 @@
 """The summary plot of a sweep: each metric against each block's swept parameter,
 mean and standard deviation over seeds, every seed as a dot."""
+
 from __future__ import annotations
 
 from collections import defaultdict
@@ -22,13 +23,19 @@ def aggregate(rows: list[dict], x: str, metric: str, by: tuple[str, ...] = ()):
     for g, per_x in groups.items():
         xs = sorted(per_x)
         vals = [np.asarray(per_x[k]) for k in xs]
-        out[g] = (np.asarray(xs, float), np.array([v.mean() for v in vals]),
-                  np.array([v.std(ddof=1) if v.size > 1 else 0.0 for v in vals]),
-                  np.array([v.size for v in vals]), [(k, y) for k in xs for y in per_x[k]])
+        out[g] = (
+            np.asarray(xs, float),
+            np.array([v.mean() for v in vals]),
+            np.array([v.std(ddof=1) if v.size > 1 else 0.0 for v in vals]),
+            np.array([v.size for v in vals]),
+            [(k, y) for k in xs for y in per_x[k]],
+        )
     return out
 
 
-def summary_plot(records: list[dict], metrics: dict[str, str], path: str | Path, title: str = "") -> Path:
+def summary_plot(
+    records: list[dict], metrics: dict[str, str], path: str | Path, title: str = ""
+) -> Path:
     """One row of panels per sweep block (x = its first swept key; further swept keys
     are separate lines), one column per metric. `metrics`: name -> axis label."""
     import matplotlib
@@ -53,12 +60,25 @@ def summary_plot(records: list[dict], metrics: dict[str, str], path: str | Path,
             ax = axes[i, j]
             for g, (xs, mean, std, n, dots) in aggregate(block_rows, x, metric, by).items():
                 name = ", ".join(f"{k}={v}" for k, v in zip(by, g)) or None
-                line = ax.errorbar(xs, mean, yerr=std, marker="o", ms=4, capsize=3, lw=1.2, label=name)
+                line = ax.errorbar(
+                    xs, mean, yerr=std, marker="o", ms=4, capsize=3, lw=1.2, label=name
+                )
                 dx, dy = zip(*dots)
-                ax.scatter(dx, dy, s=14, alpha=0.55, color=line[0].get_color(), lw=0,
-                           label="one seed" if not by and j == 0 else None)
-                ax.set_title(f"{label}\n(mean ± sd over {int(n.max())} seeds)" if label else
-                             f"mean ± sd over {int(n.max())} seeds", fontsize=8)
+                ax.scatter(
+                    dx,
+                    dy,
+                    s=14,
+                    alpha=0.55,
+                    color=line[0].get_color(),
+                    lw=0,
+                    label="one seed" if not by and j == 0 else None,
+                )
+                ax.set_title(
+                    f"{label}\n(mean ± sd over {int(n.max())} seeds)"
+                    if label
+                    else f"mean ± sd over {int(n.max())} seeds",
+                    fontsize=8,
+                )
             ax.set_xlabel(x)
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)

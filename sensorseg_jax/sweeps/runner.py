@@ -26,6 +26,7 @@ core, at most one per batch. A worker that dies loses its batch (not recorded, t
 next run retries it), like a lost Ray worker. On Ray, a batch whose worker or
 node is lost (after Ray's own task retries) is not recorded: the next run retries it.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -93,8 +94,11 @@ class Batch:
 
 
 def _failure(exc: BaseException) -> dict:
-    return {"status": FAILED, "error": f"{type(exc).__name__}: {exc}",
-            "traceback": "".join(tb.format_exception(exc))}
+    return {
+        "status": FAILED,
+        "error": f"{type(exc).__name__}: {exc}",
+        "traceback": "".join(tb.format_exception(exc)),
+    }
 
 
 def execute_batch(experiment: Experiment, configs: Sequence, seeds: Sequence[int]) -> list[dict]:
@@ -103,12 +107,22 @@ def execute_batch(experiment: Experiment, configs: Sequence, seeds: Sequence[int
     try:
         metrics = experiment.run_batch(list(configs), list(seeds))
         if len(metrics) != len(configs):
-            raise RuntimeError(f"{experiment.name}.run_batch returned {len(metrics)} results "
-                               f"for {len(configs)} points")
+            raise RuntimeError(
+                f"{experiment.name}.run_batch returned {len(metrics)} results "
+                f"for {len(configs)} points"
+            )
         wall = time.perf_counter() - t0
-        timing = {"batch_wall_seconds": wall, "wall_seconds": wall / len(configs), "isolated": False}
-        return [{**_failure(m), **timing} if isinstance(m, BaseException) else
-                {"status": OK, "metrics": to_jsonable(m), **timing} for m in metrics]
+        timing = {
+            "batch_wall_seconds": wall,
+            "wall_seconds": wall / len(configs),
+            "isolated": False,
+        }
+        return [
+            {**_failure(m), **timing}
+            if isinstance(m, BaseException)
+            else {"status": OK, "metrics": to_jsonable(m), **timing}
+            for m in metrics
+        ]
     except Exception as exc:  # noqa: BLE001 - recorded, the sweep goes on
         if len(configs) == 1:
             return [{**_failure(exc), "wall_seconds": time.perf_counter() - t0, "isolated": False}]
@@ -127,12 +141,19 @@ def plan(experiment: Experiment, points: Iterable[Point], batch_size: int | None
     for i, p in enumerate(points):
         try:
             config = experiment.resolve(p.overrides)
-            task = Task(point=p, key=record_key(experiment.name, experiment.identity(config), p.seed),
-                        config=config)
+            task = Task(
+                point=p,
+                key=record_key(experiment.name, experiment.identity(config), p.seed),
+                config=config,
+            )
         except Exception as exc:  # noqa: BLE001
             fail = _failure(exc)
-            task = Task(point=p, key=record_key(experiment.name, {"unresolved": p.overrides}, p.seed),
-                        error=fail["error"], traceback=fail["traceback"])
+            task = Task(
+                point=p,
+                key=record_key(experiment.name, {"unresolved": p.overrides}, p.seed),
+                error=fail["error"],
+                traceback=fail["traceback"],
+            )
             unresolved.append(task)
             continue
         if task.key in seen:  # the same (config, seed) listed twice: one record
@@ -144,26 +165,48 @@ def plan(experiment: Experiment, points: Iterable[Point], batch_size: int | None
     for tasks in groups.values():
         step = batch_size or len(tasks)
         for lo in range(0, len(tasks), step):
-            batches.append(Batch(index=len(batches), tasks=tasks[lo:lo + step]))
+            batches.append(Batch(index=len(batches), tasks=tasks[lo : lo + step]))
     return batches, unresolved
 
 
 def _meta(run_meta: dict, **extra) -> dict:
-    return {"finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "host": socket.gethostname(), "pid": os.getpid(), **run_meta, **extra}
+    return {
+        "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        **run_meta,
+        **extra,
+    }
 
 
-def make_record(experiment: Experiment, task: Task, outcome: dict, batch: Batch | None, run_meta: dict) -> dict:
+def make_record(
+    experiment: Experiment, task: Task, outcome: dict, batch: Batch | None, run_meta: dict
+) -> dict:
     p = task.point
     return {
-        "key": task.key, "experiment": experiment.name, "status": outcome["status"], "seed": p.seed,
-        "params": dict(p.overrides), "block": p.block, "swept": list(p.swept),
-        "metrics": outcome.get("metrics"), "error": outcome.get("error"), "traceback": outcome.get("traceback"),
-        "batch": None if batch is None else {"index": batch.index, "size": len(batch.tasks),
-                                             "isolated": outcome.get("isolated", False)},
+        "key": task.key,
+        "experiment": experiment.name,
+        "status": outcome["status"],
+        "seed": p.seed,
+        "params": dict(p.overrides),
+        "block": p.block,
+        "swept": list(p.swept),
+        "metrics": outcome.get("metrics"),
+        "error": outcome.get("error"),
+        "traceback": outcome.get("traceback"),
+        "batch": None
+        if batch is None
+        else {
+            "index": batch.index,
+            "size": len(batch.tasks),
+            "isolated": outcome.get("isolated", False),
+        },
         "config": None if task.config is None else to_jsonable(experiment.identity(task.config)),
-        "meta": _meta(run_meta, wall_seconds=outcome.get("wall_seconds"),
-                      batch_wall_seconds=outcome.get("batch_wall_seconds")),
+        "meta": _meta(
+            run_meta,
+            wall_seconds=outcome.get("wall_seconds"),
+            batch_wall_seconds=outcome.get("batch_wall_seconds"),
+        ),
     }
 
 
@@ -171,10 +214,20 @@ def _finished(record: dict | None, retry_failed: bool) -> bool:
     return record is not None and (record["status"] == OK or not retry_failed)
 
 
-def run_sweep(experiment: Experiment, points: Sequence[Point], out, *, backend: str = "local",
-              batch_size: int | None = None, retry_failed: bool = False, progress: bool = True,
-              ray_address: str | None = None, ray_num_cpus: float = 1, run_meta: dict | None = None,
-              workers: int = 1) -> dict:
+def run_sweep(
+    experiment: Experiment,
+    points: Sequence[Point],
+    out,
+    *,
+    backend: str = "local",
+    batch_size: int | None = None,
+    retry_failed: bool = False,
+    progress: bool = True,
+    ray_address: str | None = None,
+    ray_num_cpus: float = 1,
+    run_meta: dict | None = None,
+    workers: int = 1,
+) -> dict:
     """Run every point not yet recorded under `out`; returns counts and the points' record keys."""
     from tqdm.auto import tqdm
 
@@ -188,8 +241,15 @@ def run_sweep(experiment: Experiment, points: Sequence[Point], out, *, backend: 
         if _finished(store.get(task.key), retry_failed):
             counts["skipped"] += 1
             continue
-        store.put(make_record(experiment, task, {"status": FAILED, "error": task.error,
-                                                 "traceback": task.traceback}, None, run_meta))
+        store.put(
+            make_record(
+                experiment,
+                task,
+                {"status": FAILED, "error": task.error, "traceback": task.traceback},
+                None,
+                run_meta,
+            )
+        )
         counts["failed"] += 1
     todo = []
     for b in batches:
@@ -197,13 +257,25 @@ def run_sweep(experiment: Experiment, points: Sequence[Point], out, *, backend: 
         counts["skipped"] += len(b.tasks) - len(pending)
         if pending:
             todo.append((b, {t.key for t in pending}))
-    write_json_atomic(store.out / "sweep.json", {
-        "experiment": experiment.name, "backend": backend, "batch_size": batch_size,
-        "keys": [t.key for b in batches for t in b.tasks] + [t.key for t in unresolved],
-        "batches": [[t.key for t in b.tasks] for b in batches], **run_meta})
+    write_json_atomic(
+        store.out / "sweep.json",
+        {
+            "experiment": experiment.name,
+            "backend": backend,
+            "batch_size": batch_size,
+            "keys": [t.key for b in batches for t in b.tasks] + [t.key for t in unresolved],
+            "batches": [[t.key for t in b.tasks] for b in batches],
+            **run_meta,
+        },
+    )
 
-    bar = tqdm(total=sum(len(p) for _, p in todo), desc=f"sweep {experiment.name}", unit="run",
-               disable=not progress, smoothing=0.1)
+    bar = tqdm(
+        total=sum(len(p) for _, p in todo),
+        desc=f"sweep {experiment.name}",
+        unit="run",
+        disable=not progress,
+        smoothing=0.1,
+    )
 
     def record(batch: Batch, pending: set, outcomes: list[dict]):
         for task, outcome in zip(batch.tasks, outcomes):
@@ -216,15 +288,24 @@ def run_sweep(experiment: Experiment, points: Sequence[Point], out, *, backend: 
     def lost(batch: Batch, pending: set, exc: BaseException):
         # Infrastructure, not the config: nothing is recorded, so a rerun retries the batch.
         counts["lost"] += len(pending)
-        bar.write(f"batch {batch.index} lost ({type(exc).__name__}: {exc}); rerun the sweep to retry it")
+        bar.write(
+            f"batch {batch.index} lost ({type(exc).__name__}: {exc}); rerun the sweep to retry it"
+        )
 
     try:
         # The local backend: `workers` processes, or with 0 one per available core.
         n_workers = worker_count(workers, len(todo)) if backend == "local" else 0
         if backend == "local" and n_workers <= 1:
             for batch, pending in todo:
-                record(batch, pending, execute_batch(experiment, [t.config for t in batch.tasks],
-                                                     [t.point.seed for t in batch.tasks]))
+                record(
+                    batch,
+                    pending,
+                    execute_batch(
+                        experiment,
+                        [t.config for t in batch.tasks],
+                        [t.point.seed for t in batch.tasks],
+                    ),
+                )
         elif backend == "local":
             _run_on_workers(experiment, todo, record, lost, n_workers)
         else:
@@ -241,8 +322,15 @@ def _run_on_workers(experiment, todo, record, lost, n_workers: int):
     from sensorseg_jax._xla import one_core_pool
 
     with one_core_pool(n_workers) as pool:
-        futures = {pool.submit(execute_batch, experiment, [t.config for t in b.tasks],
-                               [t.point.seed for t in b.tasks]): (b, p) for b, p in todo}
+        futures = {
+            pool.submit(
+                execute_batch,
+                experiment,
+                [t.config for t in b.tasks],
+                [t.point.seed for t in b.tasks],
+            ): (b, p)
+            for b, p in todo
+        }
         for future in as_completed(futures):
             batch, pending = futures[future]
             try:
@@ -262,8 +350,10 @@ def _run_on_ray(experiment, todo, record, lost, address, num_cpus):
         ray.init(address=address)
     remote = ray.remote(num_cpus=num_cpus)(execute_batch)
     exp_ref = ray.put(experiment)
-    refs = {remote.remote(exp_ref, [t.config for t in b.tasks], [t.point.seed for t in b.tasks]): (b, p)
-            for b, p in todo}
+    refs = {
+        remote.remote(exp_ref, [t.config for t in b.tasks], [t.point.seed for t in b.tasks]): (b, p)
+        for b, p in todo
+    }
     while refs:
         done, _ = ray.wait(list(refs), num_returns=1)
         for ref in done:

@@ -6,6 +6,7 @@ leaves each record whole or absent, and one key is one file: nothing duplicated.
 Whatever changes from run to run (wall time, host, commit) lives under the record's
 `meta`; the rest of a record is a pure function of its config and seed.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -20,7 +21,9 @@ OK, FAILED = "ok", "failed"
 
 
 def record_key(experiment: str, config: Any, seed: int) -> str:
-    blob = json.dumps(to_jsonable({"experiment": experiment, "config": config, "seed": seed}), sort_keys=True)
+    blob = json.dumps(
+        to_jsonable({"experiment": experiment, "config": config, "seed": seed}), sort_keys=True
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
@@ -39,7 +42,7 @@ class ResultStore:
         try:
             return json.loads(path.read_text())
         except json.JSONDecodeError:  # not written by us (our writes are atomic): redo it
-            warnings.warn(f"unreadable record {path}; it will be recomputed")
+            warnings.warn(f"unreadable record {path}; it will be recomputed", stacklevel=2)
             return None
 
     def put(self, record: dict) -> Path:
@@ -54,14 +57,19 @@ class ResultStore:
             try:
                 out.append(json.loads(p.read_text()))
             except json.JSONDecodeError:
-                warnings.warn(f"skipping unreadable record {p}")
+                warnings.warn(f"skipping unreadable record {p}", stacklevel=2)
         return out
 
 
 def flat_row(record: dict) -> dict:
     """One table row: key, status, seed, the point's overrides, its metrics (nested keys dotted)."""
-    row = {"key": record["key"], "experiment": record.get("experiment"), "status": record["status"],
-           "seed": record["seed"], "block": record.get("block")}
+    row = {
+        "key": record["key"],
+        "experiment": record.get("experiment"),
+        "status": record["status"],
+        "seed": record["seed"],
+        "block": record.get("block"),
+    }
     row.update(record.get("params", {}))
 
     def put(prefix, value):
