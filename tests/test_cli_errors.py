@@ -134,6 +134,10 @@ COUNT_CASES = {
         (["--rows", "nosuch"], "argument --rows: 'nosuch': rows are previous_work"),
         (["--trials", "0"], "argument --trials: 0 must be an int >= 1"),
     ],
+    "experiments.method1_diagnosis": [
+        (["--views", "0"], "argument --views: 0 must be a view angle in (0, 180) degrees"),
+        (["--trials", "0"], "argument --trials: 0 must be an int >= 1"),
+    ],
     "experiments.method2_reference": [
         (["--long-budget", "0"], "argument --long-budget: 0 must be an int >= 1"),
         (["--seeds", "0,0"], "argument --seeds:"),
