@@ -153,9 +153,8 @@ GRID = make_scene("gridworld")
 GRID_PARAMS = GridParams()
 
 
-def test_search_finds_the_primitive_that_scores_and_never_loses_goals():
-    """The toy world with one state covering everything: of the 4 primitives, the search must pick
-    the one whose repetition reaches the goal from most starts, and its goals never fall."""
+def _one_state_policy(action_ticks, switch_on="lower_stage"):
+    """One stage-1 state over the whole toy world, taking "up" (primitive 0)."""
     ells = E.Ellipsoids(
         mean=jnp.zeros((1, 2)) + GRID_PARAMS.size / 2,
         cov=jnp.eye(2)[None] * 1e4,
@@ -163,13 +162,19 @@ def test_search_finds_the_primitive_that_scores_and_never_loses_goals():
         active=jnp.ones(1, bool),
         rank=jnp.ones(1, jnp.int32),
     )
-    pol = M.Method1Policy(
+    return M.Method1Policy(
         ells=ells,
         actions=jnp.array([0], jnp.int32),
         lost_actions=jnp.zeros(3, jnp.int32),
-        action_ticks=jnp.int32(1),
-        switch_on="state_change",
+        action_ticks=jnp.int32(action_ticks),
+        switch_on=switch_on,
     )
+
+
+def test_search_finds_the_primitive_that_scores_and_never_loses_goals():
+    """The toy world with one state covering everything: of the 4 primitives, the search must pick
+    the one whose repetition reaches the goal from most starts, and its goals never fall."""
+    pol = _one_state_policy(action_ticks=1, switch_on="state_change")
     starts = GRID.reset_batch(jax.random.PRNGKey(3), GRID_PARAMS, 256)
     found, log = AS.search_actions(
         GRID,
@@ -236,19 +241,7 @@ def test_diagnosis_counts_every_trial_end_and_measures_over_coverage():
     (mutation caught: success counted from the first tick, or ends not attributed)."""
     from sensorseg_jax.methods import method1_diagnosis as D
 
-    ells = E.Ellipsoids(
-        mean=jnp.zeros((1, 2)) + GRID_PARAMS.size / 2,
-        cov=jnp.eye(2)[None] * 1e4,
-        whiten=jnp.eye(2)[None] * 1e-2,
-        active=jnp.ones(1, bool),
-        rank=jnp.ones(1, jnp.int32),
-    )
-    pol = M.Method1Policy(
-        ells=ells,
-        actions=jnp.array([0], jnp.int32),
-        lost_actions=jnp.zeros(3, jnp.int32),
-        action_ticks=jnp.int32(GRID_PARAMS.trial_ticks),
-    )
+    pol = _one_state_policy(action_ticks=GRID_PARAMS.trial_ticks)
     starts = GRID.reset_batch(jax.random.PRNGKey(2), GRID_PARAMS, 200)
     stats = D.execution_stats(GRID, GRID_PARAMS, starts, pol)
     assert sum(int(v.sum()) for v in stats["ended"].values()) == 200
