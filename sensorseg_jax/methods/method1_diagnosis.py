@@ -39,29 +39,26 @@ def _stats_fn(scene: Scene, params, num_states: int):
         )
         c0 = (starts, carry0, jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.int32), key, acc0)
 
+        def per_state(values, idx, op=jax.ops.segment_sum):
+            """`op` of `values` per state index (num_states: none, dropped)."""
+            return op(values, idx, num_states + 1)[:num_states]
+
         def body(c):
             s, pc, owner, held, k, acc = c
             k, sub = jax.random.split(k)
             running = s.event == RUNNING
             prims, pc = jax.vmap(policy.act)(pc, s.obs, jax.random.split(sub, n))
             decided = running & (pc.ticks == 1)
-            finished = decided & (held > 0)  # the action held before this decision ended
-            idx = jnp.where(finished, owner, num_states)
+            state = jax.vmap(policy.state_of)(s.obs)  # the state a decision now is taken in
+            idx = jnp.where(decided & (held > 0), owner, num_states)  # the hold that just ended
             acc = dict(
                 decisions=acc["decisions"]
-                + jax.ops.segment_sum(
-                    decided.astype(jnp.int32),
-                    jnp.where(decided, jax.vmap(policy.state_of)(s.obs), num_states),
-                    num_states + 1,
-                )[:num_states],
-                held_sum=acc["held_sum"]
-                + jax.ops.segment_sum(held, idx, num_states + 1)[:num_states],
-                held_max=jnp.maximum(
-                    acc["held_max"], jax.ops.segment_max(held, idx, num_states + 1)[:num_states]
-                ),
+                + per_state(decided.astype(jnp.int32), jnp.where(decided, state, num_states)),
+                held_sum=acc["held_sum"] + per_state(held, idx),
+                held_max=jnp.maximum(acc["held_max"], per_state(held, idx, jax.ops.segment_max)),
                 ended=acc["ended"],
             )
-            owner = jnp.where(decided, jax.vmap(policy.state_of)(s.obs), owner)
+            owner = jnp.where(decided, state, owner)
             held = jnp.where(decided, 1, held + running.astype(jnp.int32))
             nxt = jax.vmap(lambda st, a: scene.step(st, a, params))(s, prims)
             ends = running & (nxt.event != RUNNING)
