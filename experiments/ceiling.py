@@ -48,9 +48,17 @@ RUNGS = (
     "oracle",
     "observation_controller",
     "observation_memoryless",
+    "law_last_seen",
+    "law_efference",
+    "law_odometry",
+    "law_dead_reckoned",
     "fine_grid_q",
     "repeat_forward",
 )
+# The memory rungs (issue 23): the decision law on a memory kind's sensor vector (the remembered
+# features of an object out of view; `ObservationController(memory=False, keep_push=True)`),
+# nothing of the scene's kinematics but for dead_reckoned, the upper rung.
+MEMORY_RUNGS = {f"law_{k}": k for k in ("last_seen", "efference", "odometry", "dead_reckoned")}
 TAXONOMY = ("goal", "ball_out", "robot_out", "timeout_loop", "timeout_stuck", "timeout_other")
 # Table 1 of the paper, drawn as reference lines (success from 5000 trials).
 PAPER_TABLE1 = {"previous work (3^5 grid + Q)": 0.774, "proposed (method 1)": 0.833}
@@ -60,6 +68,10 @@ MEMORY = {
     "commands between sightings; wheel-speed model; last tick's motion; "
     "push phase (11 floats, 2 flags)",
     "observation_memoryless": "none: the current sighting only",
+    **{
+        name: f"the sensor vector's {kind} memory (sensing.memory) and the push phase (1 flag)"
+        for name, kind in MEMORY_RUNGS.items()
+    },
     "fine_grid_q": "the state it holds its primitive in (hold until the state changes)",
     "repeat_forward": "none",
 }
@@ -207,6 +219,15 @@ def rung_summary(
             scene, params, cfg.law, memory=name == "observation_controller"
         )
         return ev.evaluate(scene, params, starts, pol), {}
+    if name in MEMORY_RUNGS:
+        from experiments.table1 import with_row_memory
+
+        mem = with_row_memory(scene, params, MEMORY_RUNGS[name], seed)
+        pol = C.ObservationController.for_scene(
+            scene, params, cfg.law, memory=False, keep_push=True
+        )
+        summary = ev.evaluate(mem, params, ev.make_starts(mem, params, cfg.trials, seed), pol)
+        return summary, {"memory_fit_ticks": mem.memory_ticks}
     if name == "repeat_forward":
         return ev.evaluate(
             scene, params, starts, RepeatPrimitive(scene.primitive_names.index("forward"))

@@ -41,6 +41,8 @@ from sensorseg_jax.params import ParamError, widened
 from sensorseg_jax.plotting.states import table1_figure
 from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene, scene_names
+from sensorseg_jax.scenes.memory import with_memory
+from sensorseg_jax.sensing import memory as MEM
 from sensorseg_jax.sensing.camera import seen_through
 
 PAPER = {
@@ -70,6 +72,20 @@ def sections_of(method: str) -> set:
 
 
 LONGEST_FIRST = ("previous_work", "fixed_length_plus", "proposed_plus", "fixed_length", "proposed")
+# Beyond the paper (issue 23): the rows run again with memory in the sensor vector, beside the
+# paper's table. `--memory KIND` picks the kind; lost_side gives the paper's table alone.
+MEMORY_METHODS = ("previous_work", "proposed", "fixed_length", "proposed_plus")
+DEFAULT_MEMORY = "odometry"
+
+
+def memory_key(seed: int):
+    """The key of the memory's own experience (the odometry fit): one per seed, every row alike."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), 0x3E3)
+
+
+def with_row_memory(scene, params, kind: str, seed: int):
+    """The scene a memory row runs on (`kind` lost_side: the scene itself)."""
+    return with_memory(scene, MEM.MemoryConfig(kind=kind), params, memory_key(seed))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,6 +152,9 @@ class Table1Config:
     # Beyond the paper: the proposed (fixed_length) row's states with their primitives chosen
     # by trial; the same search config serves both rows.
     proposed_plus: AS.SearchConfig = AS.SearchConfig()
+    # Memory rows (issue 23): method 1 builds lost-view states over the memory
+    # (`Method1Config.lost_views="states"`) from starts walked up to this many ticks.
+    memory_walk_ticks: int = 60
 
     @staticmethod
     def smoke(scene: str = "paper", trials: int = 200) -> "Table1Config":
@@ -158,6 +177,7 @@ class Table1Config:
                 eval_every_ticks=256 * 50,
             ),
             proposed_plus=AS.SearchConfig(trials=32),
+            memory_walk_ticks=10,
         )
 
 
@@ -180,14 +200,18 @@ def with_epsilon(scene, policy, epsilon: float):
 
 def run_previous_work(scene, params, cfg: Table1Config, key, starts, val_starts, progress):
     th = G.GridThresholds.thirds()
-    policy_of = lambda q: with_epsilon(scene, G.GridQPolicy(thresholds=th, q=q), cfg.eval_epsilon)  # noqa: E731
+    bins = getattr(scene, "kind", "lost_side") != "lost_side"  # memory: the designer's bins of it
+    num_states = G.NUM_MEMORY_STATES if bins else G.NUM_STATES
+    policy_of = lambda q: with_epsilon(  # noqa: E731
+        scene, G.GridQPolicy(thresholds=th, q=q, memory_bins=bins), cfg.eval_epsilon
+    )
     validate = lambda pol: ev.evaluate(scene, params, val_starts, pol)["success_rate"]  # noqa: E731
     with TM.phase("q_learning"):
         q, log = QL.train(
             scene,
             params,
-            lambda o: G.grid_state(th, o),
-            G.NUM_STATES,
+            lambda o: G.grid_state(th, o, bins),
+            num_states,
             policy_of,
             cfg.previous_work,
             key,
@@ -199,7 +223,7 @@ def run_previous_work(scene, params, cfg: Table1Config, key, starts, val_starts,
         result = ev.evaluate(scene, params, starts, policy_of(q))
     return {
         "num_states": G.NUM_OBSERVED_STATES,
-        "num_states_with_lost": G.NUM_STATES,
+        "num_states_with_lost": num_states,
         "search_ticks": log["search_ticks"],
         **result,
         "learning": log,
@@ -260,11 +284,31 @@ def run_searched(scene, params, cfg: Table1Config, m1cfg: M.Method1Config, key, 
     }
 
 
-def _row_compute(cfg: Table1Config, seed: int, method: str, progress: bool = False):
-    """One row from scratch (the starts are redrawn from `seed`: the same in every process)."""
+def _memory_config(cfg: Table1Config) -> Table1Config:
+    """The config under memory: method 1's rows build lost-view states over the memory."""
+    lost = lambda m: dataclasses.replace(  # noqa: E731
+        m, lost_views="states", lost_walk_ticks=cfg.memory_walk_ticks
+    )
+    return dataclasses.replace(
+        cfg, proposed=lost(cfg.proposed), fixed_length=lost(cfg.fixed_length)
+    )
+
+
+def _row_compute(
+    cfg: Table1Config, seed: int, method: str, progress: bool = False, memory: str = "lost_side"
+):
+    """One row from scratch (the starts are redrawn from `seed`: the same in every process).
+    `memory`: the row under that memory kind (the memory table); lost_side: the paper's row."""
     scene = make_scene(cfg.scene)
     params = cfg.world.apply(scene.default_params()).validate()
     t0 = time.perf_counter()
+    if memory != "lost_side":
+        if cfg.world.view_deg is not None:
+            raise ParamError(
+                "a memory row with view_deg set is not supported (wide view: lost_side)"
+            )
+        scene = with_row_memory(scene, params, memory, seed)
+        cfg = _memory_config(cfg)
     with TM.PhaseTimer() as timer:  # timing: compile vs run seconds, per phase
         starts = cfg.world.starts(scene, cfg.trials, seed)
         key = jax.random.fold_in(jax.random.PRNGKey(seed), METHODS.index(method))
@@ -279,6 +323,14 @@ def _row_compute(cfg: Table1Config, seed: int, method: str, progress: bool = Fal
             row = run_method1(
                 scene, params, getattr(cfg, method), key, starts, progress, cfg.eval_epsilon
             )
+    if memory != "lost_side":
+        fit = scene.memory_ticks  # the memory's own experience is search time too
+        row = {
+            "memory": memory,
+            **row,
+            "search_ticks": row["search_ticks"] + fit,
+            "memory_fit_ticks": fit,
+        }
     return {
         "method": method,
         **row,
@@ -289,13 +341,28 @@ def _row_compute(cfg: Table1Config, seed: int, method: str, progress: bool = Fal
     }
 
 
-def _row_job(cfg: Table1Config, seed: int, method: str, path: Path, fresh: bool):
+def _row_spec(cfg: Table1Config, seed: int, method: str, memory: str) -> dict:
+    spec = {"method": method, "cfg": cfg, "seed": seed}
+    return spec if memory == "lost_side" else {**spec, "memory": memory}
+
+
+def _row_path(out: Path, method: str, memory: str) -> Path:
+    return out / "rows" / (f"{method}.json" if memory == "lost_side" else f"{memory}/{method}.json")
+
+
+def _row_call(cfg, seed, method, memory, progress):
+    if memory == "lost_side":  # (the paper's rows: the call as it always was)
+        return _row_compute(cfg, seed, method, progress=progress)
+    return _row_compute(cfg, seed, method, progress=progress, memory=memory)
+
+
+def _row_job(cfg: Table1Config, seed: int, method: str, memory: str, path: Path, fresh: bool):
     """A worker's row: computed and written at once (or reloaded when saved with these settings)."""
     TM.compile_totals()  # this process's compile seconds are recorded from here on
     return load_or_run(
         path,
-        {"method": method, "cfg": cfg, "seed": seed},
-        lambda: _row_compute(cfg, seed, method),
+        _row_spec(cfg, seed, method, memory),
+        lambda: _row_call(cfg, seed, method, memory, False),
         fresh,
     )
 
@@ -307,8 +374,11 @@ def run_rows(
     fresh: bool = False,
     progress: bool = True,
     workers: int = 1,
+    memory: str = "lost_side",
 ):
-    """Run (or reload) every row; each finished row is written at once.
+    """Run (or reload) every row; each finished row is written at once. With a `memory` kind
+    other than lost_side, the MEMORY_METHODS rows run again under it (the memory table).
+    Returns (the paper's table rows, the memory table rows: [] for lost_side).
 
     workers > 1 runs the rows side by side in that many processes, each on its own core with
     one XLA thread (`one_core_pool`): the same numbers, less wall time on a multi-core CPU.
@@ -316,39 +386,42 @@ def run_rows(
     """
     from tqdm.auto import tqdm
 
-    paths = {m: out / "rows" / f"{m}.json" for m in METHODS}
-    n = worker_count(workers, len(METHODS))
-    bar = tqdm(total=len(METHODS), desc="Table 1", unit="row", disable=not progress)
+    jobs = [(m, "lost_side") for m in METHODS]
+    if memory != "lost_side":
+        jobs += [(m, memory) for m in MEMORY_METHODS]
+    n = worker_count(workers, len(jobs))
+    bar = tqdm(total=len(jobs), desc="Table 1", unit="row", disable=not progress)
+    done = {}
     if n == 1:
-        rows = []
-        for method in METHODS:
-            bar.set_postfix(row=method)
-            rows.append(
-                load_or_run(
-                    paths[method],
-                    {"method": method, "cfg": cfg, "seed": seed},
-                    lambda method=method: _row_compute(cfg, seed, method, progress=progress),
-                    fresh,
-                )
+        for method, mem in jobs:
+            bar.set_postfix(row=method if mem == "lost_side" else f"{method} ({mem})")
+            done[method, mem] = load_or_run(
+                _row_path(out, method, mem),
+                _row_spec(cfg, seed, method, mem),
+                lambda method=method, mem=mem: _row_call(cfg, seed, method, mem, progress),
+                fresh,
             )
             bar.update(1)
     else:
         from concurrent.futures import as_completed
 
         bar.set_postfix(workers=n)
+        # Longest first (measured: previous_work ~ fixed_length > proposed), so the rows finish
+        # together; a memory row after its paper row.
+        order = sorted(jobs, key=lambda j: (LONGEST_FIRST.index(j[0]), j[1] != "lost_side"))
         with one_core_pool(n) as pool:
-            # Longest first (measured: previous_work ~ fixed_length > proposed), so the rows finish together.
             futures = {
-                pool.submit(_row_job, cfg, seed, m, paths[m], fresh): m for m in LONGEST_FIRST
+                pool.submit(_row_job, cfg, seed, m, mem, _row_path(out, m, mem), fresh): (m, mem)
+                for m, mem in order
             }
-            done = {}
             for future in as_completed(futures):
                 done[futures[future]] = future.result()
-                bar.set_postfix(workers=n, done=futures[future])
+                bar.set_postfix(workers=n, done=futures[future][0])
                 bar.update(1)
-        rows = [done[m] for m in METHODS]
     bar.close()
-    return rows
+    return [done[j] for j in jobs if j[1] == "lost_side"], [
+        done[j] for j in jobs if j[1] != "lost_side"
+    ]
 
 
 def markdown(rows, meta: str) -> str:
@@ -376,6 +449,35 @@ def markdown(rows, meta: str) -> str:
             f"{100 * r['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] / {paper_rate} |"
         )
     return "\n".join(lines) + f"\n\n{meta}\n"
+
+
+def failures_text(r) -> str:
+    f = r.get("failures", {})
+    return " / ".join(str(f.get(k, 0)) for k in ("ball_out", "robot_out", "timeout"))
+
+
+def memory_markdown(rows, kind: str) -> str:
+    """The memory table: the rows under `kind`, states counted the paper's way with the
+    lost-view states beside them, and how the trials fail."""
+    lines = [
+        f"Under memory `{kind}` (beyond the paper; the paper's rows above keep lost_side):",
+        "",
+        "| system | states in view (+ lost-view) | search ticks | success % (95% CI) | "
+        "ball out / robot out / time-out |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lo, hi = r["success_ci95"]
+        extra = (
+            r["construction"]["num_lost_view_states"]
+            if "construction" in r
+            else r["num_states_with_lost"] - r["num_states"]
+        )
+        lines.append(
+            f"| {r['method']} | {r['num_states']} (+ {extra}) | {r['search_ticks'] / 1e6:.1f}M | "
+            f"{100 * r['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] | {failures_text(r)} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def main(argv=None):
@@ -406,6 +508,15 @@ def main(argv=None):
         "thread (0: one per available core, at most 3; 1: one after another in this process, "
         "with per-row progress bars). The numbers are the same either way",
     )
+    parser.add_argument(
+        "--memory",
+        default=DEFAULT_MEMORY,
+        choices=MEM.KINDS,
+        help="memory in the sensor vector for the second table (beyond the paper: the rows "
+        f"{', '.join(MEMORY_METHODS)} run again under it; docs/readings.md, Memory). lost_side: "
+        "the paper's own memory, the paper's table alone. dead_reckoned reads the scene's "
+        "kinematics: an upper rung, not a method's memory",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = parser.parse_args(argv)
     started = time.perf_counter()
@@ -418,23 +529,31 @@ def main(argv=None):
         cfg = dataclasses.replace(
             cfg, previous_work=dataclasses.replace(cfg.previous_work, easy_ticks=args.easy_missions)
         )
-    rows = run_rows(cfg, args.seed, args.out, args.fresh, not args.no_progress, args.workers)
+    rows, memory_rows = run_rows(
+        cfg, args.seed, args.out, args.fresh, not args.no_progress, args.workers, args.memory
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     table1_figure(rows, PAPER, args.out / "table1.png")
+    if memory_rows:
+        table1_figure(memory_rows, {}, args.out / "table1_memory.png")
     total = time.perf_counter() - started
+    everything = rows + memory_rows
     payload = {
         "rows": rows,
+        "memory": {"kind": args.memory, "methods": list(MEMORY_METHODS), "rows": memory_rows},
         "paper": PAPER,
         "config": cfg,
         "seed": args.seed,
         "smoke": args.smoke,
         "total_wall_seconds": total,
         "compilation_cache": None if cache is None else str(cache),
-        "workers": worker_count(args.workers, len(METHODS)),
+        "workers": worker_count(args.workers, len(everything)),
         # this process's compile time, plus the rows' own where they ran in worker processes
         "compile_seconds": TM.compile_seconds_between(0.0, time.time())
         + sum(
-            r["timing"]["compile_s"] for r in rows if r.get("process") not in (None, os.getpid())
+            r["timing"]["compile_s"]
+            for r in everything
+            if r.get("process") not in (None, os.getpid())
         ),
     }
     path = finish(args.out, payload, started)
@@ -446,6 +565,7 @@ def main(argv=None):
             f"per row, {total:.0f} s wall on {meta['device']['kind']} "
             f"({meta['device']['cpu_count']} CPUs), commit {meta['commit']}.",
         )
+        + ("\n" + memory_markdown(memory_rows, args.memory) if memory_rows else "")
     )
     print((args.out / "table1.md").read_text())
     print(f"wrote {path}")

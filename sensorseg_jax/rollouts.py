@@ -131,6 +131,28 @@ def random_rollouts(
     return result, primitives, keep
 
 
+def walked_starts(scene: Scene, params, key, num_envs: int, max_ticks: int):
+    """Fresh resets, each walked by one random primitive for a uniformly random 0..max_ticks
+    ticks: the vectors a robot meets on its way, lost views (with their memory) among them.
+    Returns (states, ticks simulated)."""
+    k_reset, k_len, k_act = jax.random.split(key, 3)
+    states = scene.reset_batch(k_reset, params, num_envs)
+    length = jax.random.randint(k_len, (num_envs,), 0, max_ticks + 1)
+    prims = jax.random.randint(k_act, (num_envs,), 0, scene.num_primitives)
+
+    def body(carry, i):
+        s, ticks = carry
+        go = (i < length) & (s.event == RUNNING)
+        nxt = scene.step_batch(s, prims, params)
+        s = jax.tree.map(
+            lambda a, b: jnp.where(go.reshape(go.shape + (1,) * (a.ndim - 1)), b, a), s, nxt
+        )
+        return (s, ticks + jnp.sum(go)), None
+
+    (states, ticks), _ = jax.lax.scan(body, (states, jnp.int32(0)), jnp.arange(max_ticks))
+    return states, ticks
+
+
 def record_runs(
     scene: Scene, params, key, num_envs: int, num_ticks: int, keep: Callable = lambda s: s
 ):

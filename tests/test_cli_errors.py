@@ -95,6 +95,7 @@ COUNT_CASES = {
         (["--scene", "nosuch"], "argument --scene: invalid choice: 'nosuch' (choose from"),
         (["--scene", ""], "argument --scene: invalid choice: ''"),
         (["--trials", "abc"], "argument --trials: invalid int value: 'abc'"),
+        (["--memory", "nosuch"], "argument --memory: invalid choice: 'nosuch' (choose from"),
     ],
     "experiments.fig13_incremental": [
         (["--scene", "nosuch"], "invalid choice: 'nosuch'"),

@@ -252,3 +252,36 @@ def test_diagnosis_counts_every_trial_end_and_measures_over_coverage():
     )
     assert cover["owned"][0] == 200 and cover["inside_share"] == 1.0
     assert cover["broken_share"][0] == pytest.approx(1 - goals / 200)
+
+
+def test_lost_view_states_decide_a_lost_vector_by_its_own_code():
+    """lost_views="states" (issue 23): a lost vector inside a lost-view state of its own lost code
+    takes that state's primitive; outside, or under another code, the code's primitive.
+    Catches: the code mask dropped (a state of code 1 deciding for code 2); `inside` ignored
+    (the nearest lost-view state deciding everywhere)."""
+    lost_ells = _discs([[0.0, 0.0], [5.0, 0.0]], 1.0).replace(rank=jnp.array([1, 2], jnp.int32))
+    policy = _policy(overrun=False).replace(
+        lost_ells=lost_ells, lost_slot_actions=jnp.array([4, 5], jnp.int32)
+    )
+
+    def lost(x, side):
+        return Obs(
+            x=jnp.asarray(x, jnp.float32), visible=jnp.array([False]), side=jnp.array([side])
+        )
+
+    def first(obs):
+        return int(policy.act(policy.init(obs), obs, jax.random.PRNGKey(0))[0])
+
+    # one object: code 1 = lost left, 2 = lost right (lost_actions [2, 3, 1])
+    assert first(lost([0.2, 0.0], -1)) == 4  # inside code 1's state
+    assert first(lost([0.2, 0.0], 1)) == 1  # the same x under code 2: code 2's primitive
+    assert first(lost([5.1, 0.0], 1)) == 5  # inside code 2's state
+    assert first(lost([2.5, 0.0], -1)) == 3  # outside every state: code 1's primitive
+    assert first(_seen([0.1, 0.0])) == 0  # in view: the in-view states, as before
+    # the action search sees them as states of their own (K = 2 slots, 3 codes, then these)
+    assert int(policy.state_of(lost([0.2, 0.0], -1))) == 5
+    assert int(policy.state_of(lost([2.5, 0.0], -1))) == 2 + 1  # K + its code
+    assert policy.decision_states() == [0, 1, 3, 4, 5, 6]
+    assert policy.action_of(6) == 5
+    policy = policy.with_action(5, 7)
+    assert first(lost([0.2, 0.0], -1)) == 7 and first(lost([5.1, 0.0], 1)) == 5

@@ -18,15 +18,18 @@ from sensorseg_jax.sensing.camera import FEATURE_RANGES
 from sensorseg_jax.sensing.obs import Obs
 
 
-def grid_state_counts():
+def grid_state_counts(memory_bins: bool = False):
     """Distinct hand-designed states over one observation in the middle of every cell of thirds
-    (ball and goal seen), and with each object also lost to either side."""
+    (ball and goal seen), and with each object also lost to either side (`memory_bins`: with the
+    memory grid's bins of what is remembered of a lost object)."""
     mids = [
         np.array([lo + (k + 0.5) * (hi - lo) / 3 for k in range(3)]) for lo, hi in FEATURE_RANGES
     ]
     x = np.stack(np.meshgrid(*mids, indexing="ij"), -1).reshape(-1, 5).astype(np.float32)
     th = G.GridThresholds.thirds()
-    state = jax.vmap(lambda x, vis, side: G.grid_state(th, Obs(x=x, visible=vis, side=side)))
+    state = jax.vmap(
+        lambda x, vis, side: G.grid_state(th, Obs(x=x, visible=vis, side=side), memory_bins)
+    )
     seen = np.asarray(
         state(jnp.asarray(x), jnp.ones((len(x), 2), bool), jnp.ones((len(x), 2), jnp.int32))
     )
@@ -95,6 +98,53 @@ def test_results_schema(smoke_run):
     assert (out / "table1.md").exists() and (out / "table1.png").stat().st_size > 1000
 
 
+def test_the_memory_table_beside_the_paper_table(smoke_run):
+    """The default run writes the memory table too: the MEMORY_METHODS rows under the default
+    memory, the memory's own experience in every row's search ticks, its states counted the
+    paper's way with the lost-view states beside them. Catches: the memory rows run without
+    memory (lost_side), the fit's ticks left out, the table missing from table1.md."""
+    out, res = smoke_run
+    mem = res["memory"]
+    assert mem["kind"] == table1.DEFAULT_MEMORY
+    assert [r["method"] for r in mem["rows"]] == list(table1.MEMORY_METHODS)
+    fits = {r["memory_fit_ticks"] for r in mem["rows"]}
+    assert len(fits) == 1 and fits.pop() > 0  # one fit, the same for every row, counted in each
+    rows = {r["method"]: r for r in mem["rows"]}
+    assert all(r["memory"] == table1.DEFAULT_MEMORY for r in mem["rows"])
+    assert rows["previous_work"]["num_states_with_lost"] == G.NUM_MEMORY_STATES
+    assert rows["proposed"]["construction"]["num_lost_view_states"] >= 0
+    assert all(r["construction"]["num_lost_view_states"] == 0 for r in res["rows"][1:])
+    assert f"Under memory `{table1.DEFAULT_MEMORY}`" in (out / "table1.md").read_text()
+    assert (out / "table1_memory.png").stat().st_size > 1000
+
+
+def test_the_memory_grid_counts_its_bins():
+    """The memory grid: the same 243 in-view states, each lost object's cell split by the third
+    of its remembered size (15 ball x 33 goal cells). Catches: bins colliding or left unused."""
+    assert grid_state_counts(memory_bins=True) == (243, G.NUM_MEMORY_STATES) == (243, 495)
+
+
+def test_lost_side_runs_the_paper_table_alone(tmp_path, monkeypatch):
+    """--memory lost_side: the paper's rows only (no second table). Catches: the memory rows
+    run under lost_side (a second copy of the paper's rows)."""
+    calls = []
+
+    def compute(cfg, seed, method, progress=False, memory="lost_side"):
+        calls.append((method, memory))
+        return {"method": method}
+
+    monkeypatch.setattr(table1, "_row_compute", compute)
+    cfg = table1.Table1Config.smoke()
+    rows, memory_rows = table1.run_rows(cfg, 0, tmp_path, progress=False, workers=1)
+    assert memory_rows == [] and calls == [(m, "lost_side") for m in table1.METHODS]
+    calls.clear()
+    rows, memory_rows = table1.run_rows(
+        cfg, 0, tmp_path, progress=False, workers=1, memory="efference"
+    )
+    assert calls == [(m, "efference") for m in table1.MEMORY_METHODS]  # paper rows reused
+    assert [r["method"] for r in memory_rows] == list(table1.MEMORY_METHODS)
+
+
 def test_every_row_is_evaluated_on_the_same_starts(smoke_run):
     _, res = smoke_run
     trials = {r["trials"] for r in res["rows"]}
@@ -127,9 +177,9 @@ def test_another_seed_or_config_is_another_run(tmp_path, monkeypatch):
     table1.run_rows(cfg, 3, tmp_path, progress=False, workers=1)
     assert calls == [(3, m) for m in table1.METHODS]
     calls.clear()
-    rows = table1.run_rows(cfg, 3, tmp_path, progress=False, workers=1)
+    rows, _ = table1.run_rows(cfg, 3, tmp_path, progress=False, workers=1)
     assert calls == [] and [r["seed_used"] for r in rows] == [3] * len(table1.METHODS)
-    rows = table1.run_rows(cfg, 4, tmp_path, progress=False, workers=1)
+    rows, _ = table1.run_rows(cfg, 4, tmp_path, progress=False, workers=1)
     assert calls == [(4, m) for m in table1.METHODS] and all(r["seed_used"] == 4 for r in rows)
     calls.clear()
     table1.run_rows(

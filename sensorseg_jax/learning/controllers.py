@@ -341,7 +341,11 @@ class ObservationController(Policy):
     the current sighting alone; with the ball out of view it turns towards the ball's
     lost side, with the goal out of view towards the goal's, and it does not keep the
     push phase (what a reactive controller, or a state space over x1..x5 and the lost
-    sides, has to work with).
+    sides, has to work with). With `keep_push` it keeps the push phase (one flag) and
+    takes its picture from the sensor vector alone: on a scene with memory in its sensor
+    vector (`scenes.memory`), the remembered features of an object out of view. That is
+    the law on what a memory kind carries, with nothing of the scene's kinematics (the
+    memory rungs of `experiments.ceiling`).
     """
 
     params: object
@@ -349,9 +353,12 @@ class ObservationController(Policy):
     law: LawConfig = LawConfig()
     delayed: bool = static(True)  # sightings are one tick old (params.image_delay_ticks == 1)
     memory: bool = static(True)
+    keep_push: bool = static(False)  # memory=False only: keep the push phase
 
     @staticmethod
-    def for_scene(scene, params, law: LawConfig = LawConfig(), memory: bool = True):
+    def for_scene(
+        scene, params, law: LawConfig = LawConfig(), memory: bool = True, keep_push: bool = False
+    ):
         check_primitives(scene)
         return ObservationController(
             params=params,
@@ -359,6 +366,7 @@ class ObservationController(Policy):
             law=law,
             delayed=bool(int(params.image_delay_ticks) > 0),
             memory=memory,
+            keep_push=keep_push,
         )
 
     def init(self, obs: Obs):
@@ -411,13 +419,17 @@ class ObservationController(Policy):
         p = self.params
         ball = ball_from_obs(obs, p)
         post_l, post_r, _ = goal_from_obs(obs, p)
-        law_prim, _ = soccer_law(ball, post_l, post_r, jnp.bool_(False), p, self.law)
+        b, goal_exact = carry
+        pushing = b.pushing if self.keep_push else jnp.bool_(False)
+        law_prim, pushing = soccer_law(ball, post_l, post_r, pushing, p, self.law)
         turn = lambda side: jnp.where(side < 0, SPIN_LEFT, SPIN_RIGHT)  # noqa: E731
         prim = jnp.where(
             ~obs.visible[0],
             turn(obs.side[0]),
             jnp.where(~obs.visible[1], turn(obs.side[1]), law_prim),
         )
+        if self.keep_push:
+            carry = (b.replace(pushing=pushing & obs.visible[0] & obs.visible[1]), goal_exact)
         return prim.astype(jnp.int32), carry
 
 

@@ -13,13 +13,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from sensorseg_jax.learning.policy import Hold, Policy, fresh_hold, hold_until_state_changes
-from sensorseg_jax.pytree import pytree_dataclass
+from sensorseg_jax.pytree import pytree_dataclass, static
 from sensorseg_jax.sensing.camera import FEATURE_RANGES
 from sensorseg_jax.sensing.obs import Obs
 
 BALL_CELLS, GOAL_CELLS = 11, 29
 NUM_STATES = BALL_CELLS * GOAL_CELLS
 NUM_OBSERVED_STATES = 3**5
+# With memory in the sensor vector (issue 23), a designer's coarse bins of it: a lost object's
+# cell is its lost side x the third of its remembered size (x1 for the ball, x3 for the goal:
+# how near it was, or is estimated to be). 15 ball cells x 33 goal cells.
+MEMORY_BALL_CELLS, MEMORY_GOAL_CELLS = 15, 33
+NUM_MEMORY_STATES = MEMORY_BALL_CELLS * MEMORY_GOAL_CELLS
 
 
 def _thirds(lo, hi):
@@ -43,14 +48,19 @@ def _level(value, cuts):
     return (value >= cuts[0]).astype(jnp.int32) + (value >= cuts[1]).astype(jnp.int32)
 
 
-def grid_state(th: GridThresholds, obs: Obs):
-    """The hand-designed state index of one observation."""
+def grid_state(th: GridThresholds, obs: Obs, memory_bins: bool = False):
+    """The hand-designed state index of one observation (`memory_bins`: with the memory bins)."""
     lv = [_level(obs.x[i], th.cuts[i]) for i in range(5)]
-    ball = jnp.where(obs.visible[0], lv[1] * 3 + lv[0], jnp.where(obs.side[0] < 0, 9, 10))
-    goal = jnp.where(
-        obs.visible[1], (lv[3] * 3 + lv[2]) * 3 + lv[4], jnp.where(obs.side[1] < 0, 27, 28)
-    )
-    return (ball * GOAL_CELLS + goal).astype(jnp.int32)
+    ball_lost = jnp.where(obs.side[0] < 0, 9, 10)
+    goal_lost = jnp.where(obs.side[1] < 0, 27, 28)
+    goal_cells = GOAL_CELLS
+    if memory_bins:
+        ball_lost = jnp.where(obs.side[0] < 0, 9, 12) + lv[0]
+        goal_lost = jnp.where(obs.side[1] < 0, 27, 30) + lv[2]
+        goal_cells = MEMORY_GOAL_CELLS
+    ball = jnp.where(obs.visible[0], lv[1] * 3 + lv[0], ball_lost)
+    goal = jnp.where(obs.visible[1], (lv[3] * 3 + lv[2]) * 3 + lv[4], goal_lost)
+    return (ball * goal_cells + goal).astype(jnp.int32)
 
 
 def observed_states() -> np.ndarray:
@@ -63,13 +73,14 @@ class GridQPolicy(Policy):
     """Greedy on Q over the hand-designed states, each action held until the state changes."""
 
     thresholds: GridThresholds
-    q: jnp.ndarray  # f32[NUM_STATES, A]
+    q: jnp.ndarray  # f32[NUM_STATES, A] (NUM_MEMORY_STATES with memory_bins)
+    memory_bins: bool = static(False)
 
     def init(self, obs):
         return fresh_hold()
 
     def act(self, carry: Hold, obs: Obs, key):
-        s = grid_state(self.thresholds, obs)
+        s = grid_state(self.thresholds, obs, self.memory_bins)
         return hold_until_state_changes(carry, s, lambda st: jnp.argmax(self.q[st]))
 
 

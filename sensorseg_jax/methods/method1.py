@@ -31,7 +31,7 @@ from sensorseg_jax.learning.policy import Policy, fresh_hold, hold_until_state_c
 from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.pytree import pytree_dataclass, static
-from sensorseg_jax.rollouts import REACHED, explore, random_rollouts, record_runs
+from sensorseg_jax.rollouts import REACHED, explore, random_rollouts, record_runs, walked_starts
 from sensorseg_jax.scenes.base import GOAL, RUNNING, Scene
 from sensorseg_jax.sensing.obs import Obs, lost_code, num_lost_codes
 
@@ -64,6 +64,20 @@ class Method1Config:
     boundary: str = static("concentration")
     min_precision: float = 0.5
     overrun: bool = static(False)
+    # Memory rows (issue 23): each stage's rollouts (and the coverage sample) start where a
+    # random primitive held 0..start_walk_ticks ticks from a fresh reset took the robot
+    # (`rollouts.walked_starts`), so lost views with their memory get states of their own;
+    # the walks count as search ticks. 0 = fresh resets (the paper's sampling).
+    start_walk_ticks: int = static(0)
+    # Lost views (issue 23). "code" (the paper's): one primitive per lost code. "states": with
+    # memory in the sensor vector, lost-view states built by method 1's own rule: starts where
+    # a random primitive held 1..lost_walk_ticks ticks from a fresh reset took the robot (so an
+    # object it saw is now out of view, its memory in x), a random primitive repeated until
+    # the target zone (the in-view states); one concentration ellipsoid per (lost code,
+    # primitive) over the successful starts' vectors. A lost vector outside all of its code's
+    # ellipsoids takes the code's primitive, chosen from the same runs.
+    lost_views: str = static("code")
+    lost_walk_ticks: int = static(60)
 
     def validate(self) -> "Method1Config":
         for name in (
@@ -75,8 +89,16 @@ class Method1Config:
             "explore_ticks",
         ):
             check_batch_size(name, getattr(self, name))
+        if self.start_walk_ticks < 0 or (self.start_walk_ticks and self.explore_envs):
+            raise ParamError(
+                f"start_walk_ticks={self.start_walk_ticks} must be >= 0, and 0 with explore_envs"
+            )
         if self.switch_on not in SWITCH_RULES:
             raise ParamError(f"switch_on={self.switch_on!r} must be one of {SWITCH_RULES}")
+        if self.lost_views not in LOST_VIEW_RULES:
+            raise ParamError(f"lost_views={self.lost_views!r} must be one of {LOST_VIEW_RULES}")
+        if self.lost_views == "states":
+            check_batch_size("lost_walk_ticks", self.lost_walk_ticks)
         if self.boundary not in BOUNDARY_RULES:
             raise ParamError(f"boundary={self.boundary!r} must be one of {BOUNDARY_RULES}")
         if isinstance(self.min_precision, float) and not 0 < self.min_precision <= 1:
@@ -124,6 +146,7 @@ class HeldAction:
 
 SWITCH_RULES = ("lower_stage", "lower_or_leave", "stage_change", "state_change")
 BOUNDARY_RULES = ("concentration", "precision")
+LOST_VIEW_RULES = ("code", "states")
 
 
 @pytree_dataclass
@@ -151,6 +174,9 @@ class Method1Policy(Policy):
     action_ticks: jnp.ndarray  # i32 the construction interval
     slot_ticks: jnp.ndarray = None  # i32[K] longest run among the successes that built each slot
     lost_ticks: jnp.ndarray = None  # i32[3**k] longest successful run of each lost code's primitive
+    # lost_views="states": ellipsoids over lost vectors, `rank` = their lost code; their primitives
+    lost_ells: E.Ellipsoids = None
+    lost_slot_actions: jnp.ndarray = None  # i32[L]
     switch_on: str = static("lower_stage")
     lost_switch: bool = static(True)
     overrun: bool = static(False)
@@ -199,7 +225,7 @@ class Method1Policy(Policy):
         if self.lost_switch:
             arrived = arrived | (~obs.observed & (code != carry.code))
         decide = arrived | (carry.ticks >= (carry.limit if self.overrun else self.action_ticks))
-        chosen = jnp.where(obs.observed, self.actions[slot], self.lost_actions[code])
+        chosen = jnp.where(obs.observed, self.actions[slot], self.lost_action(obs, code))
         primitive = jnp.where(decide, chosen, carry.primitive).astype(jnp.int32)
         limit = (
             jnp.maximum(jnp.where(obs.observed, self.slot_ticks[slot], self.lost_ticks[code]), 1)
@@ -218,32 +244,73 @@ class Method1Policy(Policy):
         )
         return primitive, held
 
+    def _lost_slot(self, obs: Obs, code):
+        """(lost-view slot, inside) of a lost vector among its own code's lost-view states."""
+        mine = self.lost_ells.replace(active=self.lost_ells.active & (self.lost_ells.rank == code))
+        return E.classify(mine, obs.x)
+
+    def lost_action(self, obs: Obs, code):
+        """The primitive of a lost vector: its lost-view state's (lost_views="states"), else
+        its lost code's."""
+        if self.lost_ells is None:
+            return self.lost_actions[code]
+        lslot, inside = self._lost_slot(obs, code)
+        return jnp.where(inside, self.lost_slot_actions[lslot], self.lost_actions[code])
+
+    @property
+    def num_states(self) -> int:
+        """Slots, lost codes, and lost-view states: the range of `state_of`."""
+        lost_view = 0 if self.lost_ells is None else self.lost_ells.active.shape[0]
+        return self.ells.active.shape[0] + self.lost_actions.shape[0] + lost_view
+
     def state_of(self, obs: Obs):
-        """State index: a slot for observed vectors, K + lost code otherwise."""
+        """State index: a slot for observed vectors; K + lost code otherwise, or, inside a
+        lost-view state, K + codes + its slot."""
         slot, _ = E.classify(self.ells, obs.x)
-        return jnp.where(obs.observed, slot, self.ells.active.shape[0] + lost_code(obs))
+        code = lost_code(obs)
+        K, codes = self.ells.active.shape[0], self.lost_actions.shape[0]
+        lost = K + code
+        if self.lost_ells is not None:
+            lslot, inside = self._lost_slot(obs, code)
+            lost = jnp.where(inside, K + codes + lslot, lost)
+        return jnp.where(obs.observed, slot, lost)
 
     def decision_states(self) -> list[int]:
         """The states a decision can be taken in (host-side): the active slots, then K + each
-        lost code (code 0, everything in view, is not a lost view)."""
-        K = self.ells.active.shape[0]
-        return [int(j) for j in np.flatnonzero(np.asarray(self.ells.active))] + list(
-            range(K + 1, K + self.lost_actions.shape[0])
+        lost code (code 0, everything in view, is not a lost view), then the lost-view states."""
+        K, codes = self.ells.active.shape[0], self.lost_actions.shape[0]
+        lost_view = (
+            []
+            if self.lost_ells is None
+            else [K + codes + int(j) for j in np.flatnonzero(np.asarray(self.lost_ells.active))]
+        )
+        return (
+            [int(j) for j in np.flatnonzero(np.asarray(self.ells.active))]
+            + list(range(K + 1, K + codes))
+            + lost_view
         )
 
     def action_of(self, state) -> int:
         """The primitive chosen in `state` (a `state_of` index; host-side)."""
-        K = self.ells.active.shape[0]
-        return int(self.actions[state] if state < K else self.lost_actions[state - K])
+        K, codes = self.ells.active.shape[0], self.lost_actions.shape[0]
+        if state < K:
+            return int(self.actions[state])
+        if state < K + codes:
+            return int(self.lost_actions[state - K])
+        return int(self.lost_slot_actions[state - K - codes])
 
     def with_action(self, state, primitive) -> "Method1Policy":
         """The same policy with `state`'s primitive set to `primitive` (jittable, both traced)."""
-        K = self.ells.active.shape[0]
-        actions = jnp.where(jnp.arange(K) == state, primitive, self.actions)
-        lost = jnp.where(
-            jnp.arange(self.lost_actions.shape[0]) == state - K, primitive, self.lost_actions
+        K, codes = self.ells.active.shape[0], self.lost_actions.shape[0]
+        set_at = lambda a, base: jnp.where(  # noqa: E731
+            jnp.arange(a.shape[0]) == state - base, primitive, a
+        ).astype(jnp.int32)
+        changed = self.replace(
+            actions=set_at(self.actions, 0), lost_actions=set_at(self.lost_actions, K)
         )
-        return self.replace(actions=actions.astype(jnp.int32), lost_actions=lost.astype(jnp.int32))
+        if self.lost_ells is None:
+            return changed
+        return changed.replace(lost_slot_actions=set_at(self.lost_slot_actions, K + codes))
 
 
 def in_zone(obs: Obs, ells: E.Ellipsoids):
@@ -275,8 +342,16 @@ def init_build(scene: Scene, config: Method1Config) -> BuildState:
 
 
 def coverage_sample(scene: Scene, params, config: Method1Config, key):
-    """Observed vectors of random starts: the sample coverage is measured on."""
-    return scene.reset_batch(key, params, config.coverage_samples).obs.x
+    """Observed vectors of random starts (walked ones with `start_walk_ticks`, the running and
+    observed among them): the sample coverage is measured on."""
+    if not config.start_walk_ticks:
+        return scene.reset_batch(key, params, config.coverage_samples).obs.x
+    walk = lambda k: walked_starts(
+        scene, params, k, config.coverage_samples, config.start_walk_ticks
+    )  # noqa: E731
+    states, _ = jax.jit(walk)(key)
+    ok = np.asarray((states.event == RUNNING) & states.obs.observed)
+    return jnp.asarray(np.asarray(states.obs.x)[ok])
 
 
 def precision_radius(delta, tried, success, boundary, min_precision, min_points):
@@ -397,6 +472,13 @@ def make_stage(scene: Scene, params, config: Method1Config):
         order = jnp.arange(bs.ells.active.shape[0], dtype=jnp.int32) if order is None else order
         zone = jax.tree.map(lambda a: a[order], bs.ells)
         limit = jnp.where(bs.finished, 0, config.action_ticks)
+        starts, walk_ticks = None, 0
+        if config.start_walk_ticks:
+            key, k_walk = jax.random.split(key)
+            starts, walk_ticks = walked_starts(
+                scene, params, k_walk, config.rollouts_per_stage, config.start_walk_ticks
+            )
+            walk_ticks = jnp.where(bs.finished, 0, walk_ticks)
         res, prims, keep = random_rollouts(
             scene,
             params,
@@ -406,6 +488,7 @@ def make_stage(scene: Scene, params, config: Method1Config):
             stop_fn=in_zone,
             stop_args=zone,
             start_filter=in_zone,
+            starts=starts,
         )
         success = res.success & keep & res.start_obs.observed & ~bs.finished
         end_local, _ = E.classify_batch(zone, res.final.obs.x)
@@ -419,7 +502,7 @@ def make_stage(scene: Scene, params, config: Method1Config):
             prims,
             success,
             dest,
-            jnp.sum(res.ticks),
+            jnp.sum(res.ticks) + walk_ticks,
             cover_x,
             run_ticks=res.ticks,
             tried=tried,
@@ -676,15 +759,26 @@ def make_lost_actions(scene: Scene, params, config: Method1Config):
     """For each lost code, the primitive that most often reaches a state in one action.
 
     Starts anywhere (ball and/or goal possibly out of view); only starts with a
-    non-zero lost code are run. Returns (lost_actions, success counts, tries, ticks).
+    non-zero lost code are run. Returns (lost_actions, success counts, tries, ticks,
+    longest runs, lost-view states or None). With lost_views="states" the starts are walked
+    ones and the lost-view states are fitted too (`Method1Config.lost_views`).
     """
     codes = num_lost_codes(scene.num_objects)
     A = scene.num_primitives
+    scale = jnp.asarray(scene.feature_scale)
+    slot_code = jnp.repeat(jnp.arange(codes), A)
+    slot_prim = jnp.tile(jnp.arange(A), codes)
 
     def lost(ells: E.Ellipsoids, key):
         def is_observed(obs, _):
             return obs.observed
 
+        starts, walk_ticks = None, 0
+        if config.lost_views == "states":
+            key, k_walk = jax.random.split(key)
+            starts, walk_ticks = walked_starts(
+                scene, params, k_walk, config.lost_rollouts, config.lost_walk_ticks
+            )
         res, prims, keep = random_rollouts(
             scene,
             params,
@@ -695,12 +789,30 @@ def make_lost_actions(scene: Scene, params, config: Method1Config):
             stop_args=ells,
             observed=False,
             start_filter=is_observed,
+            starts=starts,
         )
         code = jax.vmap(lost_code)(res.start_obs)
         actions, wins, tries, longest = lost_choice(
             code, prims, keep, res.success, codes, A, res.ticks
         )
-        return actions, wins, tries, jnp.sum(res.ticks), longest
+        lost_ells = None
+        if config.lost_views == "states":
+            won = keep & res.success
+
+            def fit_slot(c, a):
+                return E.fit(
+                    res.start_obs.x,
+                    won & (code == c) & (prims == a),
+                    scale,
+                    config.ridge,
+                    config.min_points,
+                )
+
+            mean, cov, whiten, ok = jax.vmap(fit_slot)(slot_code, slot_prim)
+            lost_ells = E.Ellipsoids(
+                mean=mean, cov=cov, whiten=whiten, active=ok & (slot_code > 0), rank=slot_code
+            )
+        return actions, wins, tries, jnp.sum(res.ticks) + walk_ticks, longest, lost_ells
 
     return lost
 
@@ -738,7 +850,8 @@ class Method1Result:
 
 def _finish(scene, config, bs: BuildState, lost_out, explore_ticks=0) -> Method1Result:
     _, _, slot_action = _slot_layout(config, scene.num_primitives)
-    lost_actions, wins, tries, lticks, longest = lost_out
+    lost_actions, wins, tries, lticks, longest = lost_out[:5]
+    lost_ells = lost_out[5] if len(lost_out) > 5 else None
     policy = Method1Policy(
         ells=bs.ells,
         actions=jnp.asarray(slot_action, jnp.int32),
@@ -746,6 +859,12 @@ def _finish(scene, config, bs: BuildState, lost_out, explore_ticks=0) -> Method1
         action_ticks=jnp.asarray(config.action_ticks, jnp.int32),
         slot_ticks=bs.slot_ticks,
         lost_ticks=longest,
+        lost_ells=lost_ells,
+        lost_slot_actions=None
+        if lost_ells is None
+        else jnp.tile(
+            jnp.arange(scene.num_primitives, dtype=jnp.int32), num_lost_codes(scene.num_objects)
+        ),
         switch_on=config.switch_on,
         lost_switch=config.lost_switch,
         overrun=config.overrun,
@@ -766,7 +885,11 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
     from tqdm.auto import tqdm
 
     k_cover, k_stages, k_lost, k_explore = jax.random.split(key, 4)
-    cover_x = jax.jit(lambda k: coverage_sample(scene, params, config, k))(k_cover)
+    cover_x = (
+        coverage_sample(scene, params, config, k_cover)
+        if config.start_walk_ticks
+        else jax.jit(lambda k: coverage_sample(scene, params, config, k))(k_cover)
+    )
     bs = init_build(scene, config)
     data, explore_ticks = None, 0
     if config.explore_envs:
@@ -915,5 +1038,8 @@ def summary(scene: Scene, config: Method1Config, result: Method1Result) -> dict[
         "lost_actions": [scene.primitive_names[a] for a in np.asarray(result.policy.lost_actions)],
         "slot_run_ticks": np.asarray(bs.slot_ticks).tolist(),
         "lost_run_ticks": np.asarray(result.policy.lost_ticks).tolist(),
+        "num_lost_view_states": 0
+        if result.policy.lost_ells is None
+        else int(np.asarray(result.policy.lost_ells.active).sum()),
         "states": states,
     }

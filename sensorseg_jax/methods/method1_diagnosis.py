@@ -77,7 +77,7 @@ def _stats_fn(scene: Scene, params, num_states: int):
 def execution_stats(scene: Scene, params, starts: SceneState, policy, seed: int = 0) -> dict:
     """Per decision state: decisions, mean / max ticks held, and how trials ended under it;
     `ticks`: the ticks the trials took."""
-    num_states = policy.ells.active.shape[0] + num_lost_codes(scene.num_objects)
+    num_states = policy.num_states
     acc = jax.jit(_stats_fn(scene, params, num_states))(starts, policy, jax.random.PRNGKey(seed))
     acc = jax.tree.map(np.asarray, acc)
     return {
