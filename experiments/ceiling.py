@@ -39,7 +39,7 @@ from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.learning.policy import RepeatPrimitive
 from sensorseg_jax.methods import fine_grid as FG
-from sensorseg_jax.params import ParamError
+from sensorseg_jax.params import ParamError, widened
 from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene
 
@@ -55,9 +55,10 @@ RUNGS = (
     "fine_grid_q",
     "repeat_forward",
 )
-# The memory rungs (issue 23): the decision law on a memory kind's sensor vector (the remembered
-# features of an object out of view; `ObservationController(memory=False, keep_push=True)`),
-# nothing of the scene's kinematics but for dead_reckoned, the upper rung.
+# The memory rungs (issue 23): the decision law on a memory kind's sensor vector, with its push
+# phase: a lost object's picture is read from its remembered features, through a camera without
+# image edges (`ObservationController(memory=False, keep_push=True, memory_camera=...)`).
+# Nothing of the scene's kinematics, but for dead_reckoned, the upper rung.
 MEMORY_RUNGS = {f"law_{k}": k for k in ("last_seen", "efference", "odometry", "dead_reckoned")}
 TAXONOMY = ("goal", "ball_out", "robot_out", "timeout_loop", "timeout_stuck", "timeout_other")
 # Table 1 of the paper, drawn as reference lines (success from 5000 trials).
@@ -224,7 +225,12 @@ def rung_summary(
 
         mem = with_row_memory(scene, params, MEMORY_RUNGS[name], seed)
         pol = C.ObservationController.for_scene(
-            scene, params, cfg.law, memory=False, keep_push=True
+            scene,
+            params,
+            cfg.law,
+            memory=False,
+            keep_push=True,
+            memory_camera=widened(params.camera, 179.0),  # remembered features pass the edges
         )
         summary = ev.evaluate(mem, params, ev.make_starts(mem, params, cfg.trials, seed), pol)
         return summary, {"memory_fit_ticks": mem.memory_ticks}

@@ -1,6 +1,7 @@
 """Table 1 of the paper, reproduced: hand-designed Q-learning vs method 1 vs fixed action length.
 
     python -m experiments.table1 [--scene paper] [--seed 0] [--trials 5000] [--smoke] [--out DIR]
+                                 [--memory odometry] [--memory-only]
 
 Rows (all evaluated on the same `--trials` starts drawn from `--seed`):
   previous_work  the 3^5 hand-designed grid + Q-learning (Asada et al. 1995a)
@@ -10,6 +11,10 @@ Rows (all evaluated on the same `--trials` starts drawn from `--seed`):
                  chosen by trial (`methods.action_search`); its search ticks count the
                  construction and every tick of the search
   fixed_length_plus  the same search over the fixed_length row's states
+Beside them, the memory table (beyond the paper, issue 23): previous_work, proposed,
+fixed_length and proposed_plus again, with `--memory KIND` in the sensor vector
+(`sensing.memory`; default odometry, lost_side: none). The grid gets bins of the memory,
+method 1 lost-view states over it; the memory's own experience counts in the search ticks.
 Each finished row is saved under DIR/rows/ at once; a rerun with the same settings
 reuses it (so a killed run resumes), `--fresh` recomputes everything. The rows run side by
 side, one process per core with one XLA thread each (`--workers`, default one per core);
@@ -375,9 +380,11 @@ def run_rows(
     progress: bool = True,
     workers: int = 1,
     memory: str = "lost_side",
+    paper_table: bool = True,
 ):
     """Run (or reload) every row; each finished row is written at once. With a `memory` kind
-    other than lost_side, the MEMORY_METHODS rows run again under it (the memory table).
+    other than lost_side, the MEMORY_METHODS rows run again under it (the memory table);
+    `paper_table=False` runs the memory table alone.
     Returns (the paper's table rows, the memory table rows: [] for lost_side).
 
     workers > 1 runs the rows side by side in that many processes, each on its own core with
@@ -386,7 +393,7 @@ def run_rows(
     """
     from tqdm.auto import tqdm
 
-    jobs = [(m, "lost_side") for m in METHODS]
+    jobs = [(m, "lost_side") for m in METHODS] if paper_table else []
     if memory != "lost_side":
         jobs += [(m, memory) for m in MEMORY_METHODS]
     n = worker_count(workers, len(jobs))
@@ -517,8 +524,15 @@ def main(argv=None):
         "the paper's own memory, the paper's table alone. dead_reckoned reads the scene's "
         "kinematics: an upper rung, not a method's memory",
     )
+    parser.add_argument(
+        "--memory-only",
+        action="store_true",
+        help="run the memory table alone (for more seeds: the paper's table is not run)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = parser.parse_args(argv)
+    if args.memory_only and args.memory == "lost_side":
+        parser.error("--memory-only needs a --memory kind other than lost_side")
     started = time.perf_counter()
     cache = enable_compilation_cache()  # SENSORSEG_JAX_CACHE=off disables it
     TM.compile_totals()  # from here on, compile seconds are recorded (results.json `compile_seconds`)
@@ -530,10 +544,18 @@ def main(argv=None):
             cfg, previous_work=dataclasses.replace(cfg.previous_work, easy_ticks=args.easy_missions)
         )
     rows, memory_rows = run_rows(
-        cfg, args.seed, args.out, args.fresh, not args.no_progress, args.workers, args.memory
+        cfg,
+        args.seed,
+        args.out,
+        args.fresh,
+        not args.no_progress,
+        args.workers,
+        args.memory,
+        paper_table=not args.memory_only,
     )
     args.out.mkdir(parents=True, exist_ok=True)
-    table1_figure(rows, PAPER, args.out / "table1.png")
+    if rows:
+        table1_figure(rows, PAPER, args.out / "table1.png")
     if memory_rows:
         table1_figure(memory_rows, {}, args.out / "table1_memory.png")
     total = time.perf_counter() - started
@@ -558,13 +580,13 @@ def main(argv=None):
     }
     path = finish(args.out, payload, started)
     meta = json.loads(path.read_text())
+    where = (
+        f"Scene `{cfg.scene}`, seed {args.seed}, {cfg.trials} trials "
+        f"per row, {total:.0f} s wall on {meta['device']['kind']} "
+        f"({meta['device']['cpu_count']} CPUs), commit {meta['commit']}."
+    )
     (args.out / "table1.md").write_text(
-        markdown(
-            rows,
-            f"Scene `{cfg.scene}`, seed {args.seed}, {cfg.trials} trials "
-            f"per row, {total:.0f} s wall on {meta['device']['kind']} "
-            f"({meta['device']['cpu_count']} CPUs), commit {meta['commit']}.",
-        )
+        (markdown(rows, where) if rows else where + "\n")
         + ("\n" + memory_markdown(memory_rows, args.memory) if memory_rows else "")
     )
     print((args.out / "table1.md").read_text())

@@ -354,10 +354,18 @@ class ObservationController(Policy):
     delayed: bool = static(True)  # sightings are one tick old (params.image_delay_ticks == 1)
     memory: bool = static(True)
     keep_push: bool = static(False)  # memory=False only: keep the push phase
+    # keep_push only: read a lost object's remembered features (a memory kind's x) through this
+    # camera (the features run on past the image edges) instead of turning to its lost side
+    memory_camera: object = None
 
     @staticmethod
     def for_scene(
-        scene, params, law: LawConfig = LawConfig(), memory: bool = True, keep_push: bool = False
+        scene,
+        params,
+        law: LawConfig = LawConfig(),
+        memory: bool = True,
+        keep_push: bool = False,
+        memory_camera=None,
     ):
         check_primitives(scene)
         return ObservationController(
@@ -367,6 +375,7 @@ class ObservationController(Policy):
             delayed=bool(int(params.image_delay_ticks) > 0),
             memory=memory,
             keep_push=keep_push,
+            memory_camera=memory_camera,
         )
 
     def init(self, obs: Obs):
@@ -420,6 +429,13 @@ class ObservationController(Policy):
         ball = ball_from_obs(obs, p)
         post_l, post_r, _ = goal_from_obs(obs, p)
         b, goal_exact = carry
+        remembers = self.keep_push and self.memory_camera is not None
+        if remembers:  # a lost object's picture from its remembered features
+            wide = p.replace(camera=self.memory_camera)
+            pl_m, pr_m, _ = goal_from_obs(obs, wide)
+            ball = jnp.where(obs.visible[0], ball, ball_from_obs(obs, wide))
+            post_l = jnp.where(obs.visible[1], post_l, pl_m)
+            post_r = jnp.where(obs.visible[1], post_r, pr_m)
         pushing = b.pushing if self.keep_push else jnp.bool_(False)
         law_prim, pushing = soccer_law(ball, post_l, post_r, pushing, p, self.law)
         turn = lambda side: jnp.where(side < 0, SPIN_LEFT, SPIN_RIGHT)  # noqa: E731
@@ -428,8 +444,11 @@ class ObservationController(Policy):
             turn(obs.side[0]),
             jnp.where(~obs.visible[1], turn(obs.side[1]), law_prim),
         )
+        if remembers:
+            prim = law_prim
         if self.keep_push:
-            carry = (b.replace(pushing=pushing & obs.visible[0] & obs.visible[1]), goal_exact)
+            seen = obs.visible[0] & obs.visible[1]
+            carry = (b.replace(pushing=pushing & (seen | remembers)), goal_exact)
         return prim.astype(jnp.int32), carry
 
 

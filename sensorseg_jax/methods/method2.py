@@ -36,6 +36,7 @@ from sensorseg_jax.methods import local_models as lm
 from sensorseg_jax.params import ParamError
 from sensorseg_jax.pytree import pytree_dataclass, static
 from sensorseg_jax.scenes.base import GOAL, RUNNING, TIMEOUT, Scene
+from sensorseg_jax.sensing import memory as MEM
 from sensorseg_jax.sensing.obs import Obs
 
 ON_FULL = ("evict", "error")
@@ -132,16 +133,8 @@ class Method2Config:
 
 def feature_objects(scene: Scene) -> np.ndarray:
     """Which object (index into Obs.visible) each feature belongs to."""
-    objs = getattr(scene, "feature_objects", None)
-    if objs is not None:
-        return np.asarray(objs, np.int32)
-    if scene.num_objects == 1:
-        return np.zeros(scene.obs_dim, np.int32)
-    if scene.num_objects == 2 and scene.obs_dim == 5:  # the soccer camera: ball x1, x2; goal x3..x5
-        return np.array([0, 0, 1, 1, 1], np.int32)
-    raise ParamError(
-        f"scene {scene.name!r}: cannot tell which of its {scene.num_objects} objects each "
-        f"of its {scene.obs_dim} features belongs to; give it a `feature_objects` attribute"
+    return MEM.feature_objects(
+        scene.num_objects, scene.obs_dim, getattr(scene, "feature_objects", None), scene.name
     )
 
 

@@ -47,7 +47,7 @@ class MemoryScene(Scene):
         self.primitive_names = tuple(inner.primitive_names)
         self.num_objects = inner.num_objects
         self.camera_objects = MEM.feature_objects(
-            inner.num_objects, inner.obs_dim, getattr(inner, "feature_objects", None)
+            inner.num_objects, inner.obs_dim, getattr(inner, "feature_objects", None), inner.name
         )
         names = OBJECT_NAMES if inner.num_objects == 2 else tuple(map(str, range(self.num_objects)))
         extra = MEM.extra_feature_names(self.kind, names[: self.num_objects])
@@ -172,7 +172,7 @@ def fit_odometry(scene: Scene, params, config: MEM.MemoryConfig, key) -> MEM.Odo
     valid = ok & held[:, None]
     flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
     objects = MEM.feature_objects(
-        scene.num_objects, scene.obs_dim, getattr(scene, "feature_objects", None)
+        scene.num_objects, scene.obs_dim, getattr(scene, "feature_objects", None), scene.name
     )
     weights, _ = MEM.fit_odometry_model(
         flat(x0),

@@ -114,8 +114,8 @@ class OdometryModel:
         return jnp.clip((z + dz) * self.scale, self.low, self.high)
 
 
-def feature_objects(num_objects: int, obs_dim: int, given=None) -> np.ndarray:
-    """Which object (index into Obs.visible) each feature belongs to."""
+def feature_objects(num_objects: int, obs_dim: int, given=None, name: str = "") -> np.ndarray:
+    """Which object (index into Obs.visible) each feature belongs to (`given`: the scene's own)."""
     if given is not None:
         return np.asarray(given, np.int32)
     if num_objects == 1:
@@ -123,8 +123,8 @@ def feature_objects(num_objects: int, obs_dim: int, given=None) -> np.ndarray:
     if num_objects == 2 and obs_dim == 5:  # the soccer camera: ball x1, x2; goal x3..x5
         return np.array([0, 0, 1, 1, 1], np.int32)
     raise ParamError(
-        f"cannot tell which of {num_objects} objects each of {obs_dim} features belongs to; "
-        f"give the scene a `feature_objects` attribute"
+        f"scene {name!r}: cannot tell which of its {num_objects} objects each of its {obs_dim} "
+        f"features belongs to; give it a `feature_objects` attribute"
     )
 
 
