@@ -24,6 +24,7 @@ from sensorseg_jax.envs.paper_brax import BraxPolicy, brax_training_compat
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.params import ParamError
 from sensorseg_jax.results import to_jsonable
+from sensorseg_jax.sensing import memory as MEM
 
 TABLE1 = Path("results") / "table1" / "results.json"
 
@@ -63,6 +64,8 @@ class PPOConfig:
     out_reward: float = 0.0
     progress_reward: float = 0.0  # shaping (paper scene): reward per metre the ball nears the goal
     fov_deg: float | None = None  # paper scene's camera angle (None: the scene's 36 deg)
+    # memory in the sensor vector (issue 23; `sensing.memory`): the observation carries it
+    memory: str = "lost_side"
 
     @staticmethod
     def smoke() -> "PPOConfig":
@@ -107,7 +110,7 @@ class PPOConfig:
         return {k: getattr(self, k) for k in keep}
 
 
-def make_env(scene_name: str, cfg: PPOConfig):
+def make_env(scene_name: str, cfg: PPOConfig, seed: int = 0):
     """(brax env, evaluation scene, params, obs encoder): the registered env and its own encoder."""
     import brax.envs
 
@@ -119,6 +122,14 @@ def make_env(scene_name: str, cfg: PPOConfig):
             from experiments.fig13_incremental import scene_with_fov
 
             extra["scene"], extra["params"] = scene_with_fov("paper", cfg.fov_deg)
+        if cfg.memory != "lost_side":  # the same memory (and odometry fit) as Table 1's rows
+            from experiments.table1 import with_row_memory
+            from sensorseg_jax.scenes import make_scene
+
+            scene = extra.get("scene") or make_scene("paper")
+            params = extra.get("params") or scene.default_params()
+            extra["scene"] = with_row_memory(scene, params, cfg.memory, seed)
+            extra["params"] = params
         env = brax.envs.get_environment(
             "sensorseg_paper",
             goal_reward=cfg.goal_reward,
@@ -129,6 +140,9 @@ def make_env(scene_name: str, cfg: PPOConfig):
         return env, env.scene, env.params, env.observe
     if scene_name == "mjx":
         from sensorseg_jax.envs.brax_soccer import obs_vector
+
+        if cfg.memory != "lost_side":
+            raise ParamError("--memory applies to the paper scene (sensorseg_paper)")
 
         if cfg.fov_deg is not None:
             raise ParamError(
@@ -154,7 +168,7 @@ def train_and_evaluate(scene_name: str, cfg: PPOConfig, seed: int, log=print) ->
     from brax.training.agents.ppo import train as ppo
 
     brax_training_compat()
-    env, scene, params, encode = make_env(scene_name, cfg)
+    env, scene, params, encode = make_env(scene_name, cfg, seed)
     params = params.validate()
     starts = ev.make_starts(scene, params, cfg.trials, seed)
     val_starts = ev.make_starts(
@@ -336,6 +350,13 @@ def main(argv=None):
         "scene's 36, method 1's; 65 is the method 2 section's)",
     )
     parser.add_argument(
+        "--memory",
+        default="lost_side",
+        choices=MEM.KINDS,
+        help="paper scene: memory in the sensor vector the policy observes (docs/readings.md, "
+        "Memory; Table 1's memory rows use odometry). lost_side: the paper's",
+    )
+    parser.add_argument(
         "--replot", action="store_true", help="only redraw the figure from DIR/results.json"
     )
     parser.add_argument(
@@ -371,6 +392,7 @@ def main(argv=None):
             cfg = dataclasses.replace(cfg, **{field: getattr(args, field)})
     if args.fov is not None:
         cfg = dataclasses.replace(cfg, fov_deg=args.fov)
+    cfg = dataclasses.replace(cfg, memory=args.memory)
     row = train_and_evaluate(args.scene, cfg, args.seed)
     payload = {
         **row,

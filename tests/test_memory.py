@@ -210,20 +210,19 @@ def test_a_mirrored_world_gives_mirrored_memory(paper, kind):
 
 
 def test_memory_never_sees_the_true_state(paper):
-    """Two worlds that look the same to the camera at every tick (the ball moved while out of
-    view) give the same last_seen and odometry memory. Catches: memory reading world poses."""
+    """Two worlds that look the same to the camera at every tick (the ball moved away along its
+    bearing while out of view) give the same last_seen and odometry memory. Catches: memory
+    reading world poses (a lost ball's size taken from where it really is)."""
     scene, params = paper
     for kind, model in (("last_seen", None), ("odometry", symmetric_model(scene))):
         mem = MemoryScene(scene, MEM.MemoryConfig(kind=kind), model)
-        s = start(mem, params, (0.0, 0.0), np.pi / 2, (-0.6, 1.2))  # ball far to the left
-        states = walk(mem, params, s, [SPIN_RIGHT] * 6)
-        lost = states[-1]
-        assert not bool(lost.world.camera.visible[0])
-        moved = lost.replace(
-            world=lost.world.replace(
-                inner=lost.world.inner.replace(ball_xy=lost.world.inner.ball_xy + 0.3)
-            )
-        )
+        s = start(mem, params, (0.0, 0.0), np.pi / 2, (-0.2, 1.2))  # ball in view, left of centre
+        assert bool(s.world.memory.known[0]) and bool(s.world.camera.visible[0])
+        lost = walk(mem, params, s, [SPIN_RIGHT] * 8)[-1]
+        assert not bool(lost.world.camera.visible[0]) and bool(lost.world.memory.known[0])
+        inner = lost.world.inner
+        farther = inner.robot_xy + 1.5 * (inner.ball_xy - inner.robot_xy)
+        moved = lost.replace(world=lost.world.replace(inner=inner.replace(ball_xy=farther)))
         step = jax.jit(lambda s_, a: mem.step(s_, a, params))
         na, nb = step(lost, jnp.int32(SPIN_RIGHT)), step(moved, jnp.int32(SPIN_RIGHT))
         assert not bool(na.world.camera.visible[0]) and not bool(nb.world.camera.visible[0])

@@ -154,3 +154,20 @@ def test_fov_sets_the_paper_scenes_camera_and_only_there():
     assert default.camera.fov_deg == 36.0
     with pytest.raises(ParamError, match="--fov applies to the paper scene"):
         ppo_anchor.make_env("mjx", ppo_anchor.PPOConfig(fov_deg=65.0))
+
+
+def test_the_ppo_observation_carries_the_memory():
+    """`--memory KIND` (issue 23): the policy observes the memory scene's vector (last_seen: 5
+    features + 2 ages, then the flags and sides), and the training-only shaping still reads the
+    engine's true ball under the wrapper. Catches: the memory left out of the env, the shaping
+    reading the wrapper's world."""
+    from experiments import ppo_anchor
+
+    cfg = ppo_anchor.PPOConfig.smoke()
+    cfg = cfg.__class__(**{**cfg.__dict__, "memory": "last_seen", "progress_reward": 1.0})
+    env, scene, params, encode = ppo_anchor.make_env("paper", cfg, seed=0)
+    assert env.observation_size == 7 + 4 and scene.kind == "last_seen"
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    after = jax.jit(env.step)(state, jnp.zeros(8))
+    assert after.obs.shape == (11,) and np.isfinite(float(after.reward))
+    np.testing.assert_allclose(np.asarray(encode(after.pipeline_state.obs)), np.asarray(after.obs))

@@ -154,9 +154,10 @@ def test_every_row_is_evaluated_on_the_same_starts(smoke_run):
 
 def test_a_rerun_reuses_finished_rows(smoke_run, tmp_path):
     out, res = smoke_run
-    before = {p.name: p.read_text() for p in (out / "rows").iterdir()}
+    before = {str(p): p.read_text() for p in (out / "rows").rglob("*.json")}
+    assert len(before) == len(table1.METHODS) + len(table1.MEMORY_METHODS)  # both tables' rows
     table1.main(["--smoke", "--out", str(out), "--no-progress", "--seed", "3"])
-    after = {p.name: p.read_text() for p in (out / "rows").iterdir()}
+    after = {str(p): p.read_text() for p in (out / "rows").rglob("*.json")}
     assert before == after
     saved = json.loads((out / "rows" / "proposed.json").read_text())
     spec = {"method": "proposed", "cfg": table1.Table1Config.smoke(), "seed": 3}

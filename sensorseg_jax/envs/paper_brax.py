@@ -65,6 +65,13 @@ def brax_training_compat() -> None:
         jax.device_put_replicated = device_put_replicated
 
 
+def engine_world(state):
+    """The engine's own world of a scene state (under a memory wrapper, `scenes.memory`, the
+    wrapped engine's): for the training-only shaping, which reads the true ball."""
+    world = state.world
+    return world.inner if hasattr(world, "inner") else world
+
+
 class PaperBraxEnv(Env):
     """A `Scene` behind brax's `Env` interface (see the module docstring)."""
 
@@ -118,9 +125,8 @@ class PaperBraxEnv(Env):
         reward, done, metrics = step_outcome(s0, s, self.goal_reward, self.out_reward)
         if self.progress_reward:
             goal_xy = jnp.array([0.0, 0.5 * self.params.field_size])
-            closer = jnp.linalg.norm(s0.world.ball_xy - goal_xy) - jnp.linalg.norm(
-                s.world.ball_xy - goal_xy
-            )
+            w0, w1 = engine_world(s0), engine_world(s)
+            closer = jnp.linalg.norm(w0.ball_xy - goal_xy) - jnp.linalg.norm(w1.ball_xy - goal_xy)
             reward = reward + jnp.where(s0.event == RUNNING, self.progress_reward * closer, 0.0)
         return state.replace(
             pipeline_state=s,
