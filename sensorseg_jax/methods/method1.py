@@ -957,12 +957,11 @@ def learn_actions(
 
     `states`: a built (compact) policy whose `state_of` gives the states; `validate(policy)`
     scores a greedy policy on held-out starts. Returns (Method1QPolicy, the learner's log)."""
-    num_states = states.ells.active.shape[0] + num_lost_codes(scene.num_objects)
     q, log = QL.train(
         scene,
         params,
         states.state_of,
-        num_states,
+        states.num_states,  # slots, lost codes and any lost-view states
         lambda q: Method1QPolicy(states=states, q=q),
         config,
         key,
