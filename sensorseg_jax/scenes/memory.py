@@ -108,7 +108,7 @@ class MemoryScene(Scene):
         new = self.inner.step(inner_state, primitive, params)
         carried = self._carried(state, new, primitive, params)
         command = self.wheel_table[primitive]
-        mem = MEM.update_memory(w.memory, new.obs, command, self.camera_objects, carried)
+        mem = MEM.step_memory(w.memory, new.obs, command, self.camera_objects, carried)
         out = SceneState(
             world=MemoryWorld(inner=new.world, camera=new.obs, memory=mem),
             obs=MEM.sensed(self.kind, new.obs, mem, self.config.remembered_is_seen),
@@ -116,10 +116,6 @@ class MemoryScene(Scene):
             t=new.t,
         )
         return freeze_if_done(state, out)
-
-    def in_view(self, obs_or_state) -> jnp.ndarray:
-        """The camera's own visibility flags of a state (not the remembered ones)."""
-        return obs_or_state.world.memory.in_view
 
 
 def _wheel_table(scene) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Sensing: what the robot observes (the observation pytree and the camera model)."""
+"""Sensing: what the robot observes (the observation pytree, the camera model, and the
+memory kinds of `sensing.memory`, applied to any engine by `scenes.memory.with_memory`)."""
 
 from sensorseg_jax.sensing.camera import (
     FEATURE_NAMES,

@@ -44,7 +44,7 @@ from sensorseg_jax.pytree import pytree_dataclass, static
 from sensorseg_jax.sensing.obs import Obs
 
 KINDS = ("lost_side", "last_seen", "efference", "odometry", "dead_reckoned")
-KINEMATICS_FREE = ("last_seen", "efference", "odometry")  # what a method may use
+KINEMATICS_FREE = ("last_seen", "efference", "odometry")  # a method's memory (not dead_reckoned)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,10 +80,6 @@ class MemoryConfig:
     @property
     def fit_ticks_total(self) -> int:
         return int(self.fit_envs) * int(self.fit_ticks)
-
-
-def check_kind(kind: str) -> str:
-    return MemoryConfig(kind=kind).validate().kind
 
 
 @pytree_dataclass
@@ -146,7 +142,7 @@ def init_memory(obs: Obs) -> MemoryState:
     )
 
 
-def update_memory(mem: MemoryState, obs: Obs, command, objects, carried=None) -> MemoryState:
+def step_memory(mem: MemoryState, obs: Obs, command, objects, carried=None) -> MemoryState:
     """One tick: `obs` is the camera's new observation, `command` f32[2] the wheel command the
     robot sent this tick, `carried` f32[m] the odometry (or dead-reckoned) features of this tick."""
     per_feature = obs.visible[objects]  # bool[m]
@@ -215,11 +211,10 @@ __all__ = [
     "MemoryState",
     "OdometryModel",
     "estimate_bounds",
-    "check_kind",
     "extra_feature_names",
     "feature_objects",
     "fit_odometry_model",
     "init_memory",
     "sensed",
-    "update_memory",
+    "step_memory",
 ]
