@@ -4,6 +4,9 @@ One learner on the paper scene for 1110 trials: per trial, successes in the last
 trials and the number of states (Fig. 13); then the final greedy policy over 5000
 evaluation trials of the shared harness, and the state space in (ball size x1,
 goal size x3) with ball and goal centred and the goal frontal, x2 = x4 = x5 = 0 (Fig. 14).
+What the method 2 experiments share (flags, setup, training, evaluation, per-trial results) is
+in `experiments.method2_common`; here is Fig. 13 / 14's own: the state slice, the time-out
+diagnosis and the Q-table summary.
 """
 
 from __future__ import annotations
@@ -14,328 +17,24 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm import tqdm
 
-from experiments.common import (
-    base_parser,
-    finish,
-    nonneg_int,
-    positive_float,
-    positive_int,
-    run_cli,
+from experiments.common import base_parser, finish, run_cli
+from experiments.method2_common import (
+    add_common_args,
+    evaluate_policy,
+    per_trial_payload,
+    plot_learning,
+    setup,
+    smoke_overrides,
+    train_with_progress,
 )
-from sensorseg_jax.learning.evaluation import evaluate, make_starts
+from sensorseg_jax.learning.evaluation import make_starts
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.plotting.states import state_map_figure
-from sensorseg_jax.scenes import (
-    BALL_OUT,
-    EVENT_NAMES,
-    GOAL,
-    ROBOT_OUT,
-    TIMEOUT,
-    make_scene,
-    scene_names,
-)
+from sensorseg_jax.scenes import TIMEOUT
 from sensorseg_jax.sensing.obs import Obs
 
 NAME = "fig13_incremental"
-FOV_DEG = 65.0  # the method 2 section: "its narrow angle of view (65 deg)"
-
-
-def add_common_args(
-    parser,
-    trials: int,
-    data_capacity: int = 6144,
-    region_capacity: int = 64,
-    eval_trials: int = 5000,
-    explore_eval_trials: int = 1000,
-):
-    parser.add_argument("--scene", default="paper", choices=scene_names(), help="scene engine")
-    parser.add_argument("--trials", type=positive_int, default=trials, help="learning trials")
-    parser.add_argument(
-        "--eval-trials",
-        type=positive_int,
-        default=eval_trials,
-        help="trials of the final greedy policy",
-    )
-    parser.add_argument(
-        "--data-capacity", type=positive_int, default=data_capacity, help="data slots (static)"
-    )
-    parser.add_argument(
-        "--region-capacity", type=positive_int, default=region_capacity, help="state slots (static)"
-    )
-    add_method2_args(parser)
-    parser.add_argument(
-        "--chunk", type=positive_int, default=10, help="trials per jitted call (progress bar)"
-    )
-    parser.add_argument(
-        "--explore-eval-trials",
-        type=nonneg_int,
-        default=explore_eval_trials,
-        help="trials of the final policy with the learner's 10 %% random actions (0: skip)",
-    )
-    parser.add_argument(
-        "--diag-trials",
-        type=nonneg_int,
-        default=500,
-        help="greedy trials traced tick by tick for the time-out diagnosis (0: skip)",
-    )
-    return parser
-
-
-def add_method2_args(parser):
-    """The readings of method 2 that the experiments expose (defaults: Method2Config, FOV_DEG)."""
-    d = m2.Method2Config
-    parser.add_argument(
-        "--fov",
-        type=positive_float,
-        default=FOV_DEG,
-        help="camera's horizontal visual angle in degrees: 65 is the method 2 section's "
-        "'narrow angle of view (65 deg)'; 36 (method 1's Simulation II) is the ablation",
-    )
-    parser.add_argument(
-        "--action-set",
-        default=d.action_set,
-        choices=m2.ACTION_SETS,
-        help="the actions: 'primitives' = the 8 primitives, each repeated until the state "
-        "changes; 'goal' adds Eq. (3) with s_d = the view before a goal; 'targets' = "
-        "Eq. (3) with s_d = another state's centroid (sensorseg_jax.methods.method2)",
-    )
-    parser.add_argument(
-        "--reward-on",
-        default=d.reward_on,
-        choices=m2.REWARD_ON,
-        help="where the paper's '-0.1 otherwise' is paid: every action ('action'), only "
-        "at a failure, ball or robot out ('failure'), or at failures and time-outs "
-        "('failure_timeout'); a goal always pays 1",
-    )
-    parser.add_argument(
-        "--failure-value",
-        default=d.failure_value,
-        choices=m2.FAILURE_VALUES,
-        help="Q target of the action that ended in a failure: -0.1 once ('once') or "
-        "-0.1 for ever, -0.1 / (1 - gamma) ('forever')",
-    )
-    parser.add_argument(
-        "--outcome-label",
-        default=d.outcome_label,
-        choices=m2.OUTCOME_LABELS,
-        help="policy B's 'desirable or undesirable result' of an action: whether that action "
-        "itself ended in the goal ('action'), whether its trial did ('trial'), or whether "
-        "it led to a state of higher value max_a Q, or the goal ('value')",
-    )
-    parser.add_argument(
-        "--gamma", type=float, default=d.gamma, help="discount factor of Q-learning"
-    )
-    parser.add_argument(
-        "--max-action-ticks",
-        type=positive_int,
-        default=d.max_action_ticks,
-        help="cap on one action's length in ticks (an action lasts until the state "
-        "changes, or this many ticks); 500 = a whole trial, i.e. no cap",
-    )
-    parser.add_argument(
-        "--tie-break",
-        default=d.tie_break,
-        choices=m2.TIE_BREAKS,
-        help="greedy choice among actions of equal Q (e.g. the untried ones, Q = 0): a "
-        "random one, or the first in index order (forward first)",
-    )
-    parser.add_argument(
-        "--q-init",
-        default=d.q_init,
-        choices=m2.Q_INITS,
-        help="Q of a state-action before any update: 0 ('zero'), or the value of the "
-        "paper's '-0.1 otherwise' for ever, -0.1 / (1 - gamma) ('otherwise')",
-    )
-    return parser
-
-
-def scene_with_fov(name: str, fov: float, **kwargs):
-    """(scene, params) with the camera's visual angle set to `fov` degrees. The MJX and C MuJoCo
-    scenes bake the camera into their MJCF, so those are rebuilt for it."""
-    scene = make_scene(name, **kwargs)
-    params = scene.default_params()
-    params = params.replace(camera=params.camera.replace(fov_deg=float(fov)))
-    if name != "paper":
-        kwargs.pop("standin", None)
-        scene = make_scene(name, params=params, **kwargs)
-        params = scene.default_params()
-    return scene, params.validate()
-
-
-def build_config(args) -> m2.Method2Config:
-    cfg = m2.Method2Config(
-        num_trials=args.trials,
-        action_set=args.action_set,
-        data_capacity=args.data_capacity,
-        region_capacity=args.region_capacity,
-        reward_on=args.reward_on,
-        failure_value=args.failure_value,
-        gamma=args.gamma,
-        max_action_ticks=args.max_action_ticks,
-        outcome_label=args.outcome_label,
-        tie_break=args.tie_break,
-        q_init=args.q_init,
-    )
-    if args.smoke:
-        cfg = cfg.replace(
-            data_capacity=min(args.data_capacity, 512),
-            region_capacity=min(args.region_capacity, 16),
-            max_splits=4,
-        )
-    return cfg.validate()
-
-
-def smoke_overrides(args):
-    if args.smoke:
-        args.trials = min(args.trials, 30)
-        args.eval_trials = min(args.eval_trials, 100)
-        args.explore_eval_trials = min(args.explore_eval_trials, 50)
-        args.diag_trials = min(args.diag_trials, 20)
-    return args
-
-
-def train_with_progress(
-    trainer: m2.Trainer, key, num_trials: int, chunk: int, desc: str, snapshot_at: int | None = None
-):
-    """Run the learner in jitted chunks of trials under a tqdm bar.
-
-    Returns (learner, metrics as numpy arrays over all trials, learner after
-    `snapshot_at` trials or None). Chunking does not change the run (trial t draws
-    from fold_in(key, t)).
-    """
-    run = jax.jit(trainer.run)
-    learner, parts, snapshot = trainer.init(), [], None
-    bounds = list(range(0, num_trials, chunk)) + [num_trials]
-    if snapshot_at is not None and 0 < snapshot_at < num_trials and snapshot_at not in bounds:
-        bounds = sorted(set(bounds) | {snapshot_at})
-    with tqdm(total=num_trials, desc=desc, unit="trial") as bar:
-        for lo, hi in zip(bounds[:-1], bounds[1:]):
-            learner, metrics = run(learner, key, jnp.arange(lo, hi))
-            parts.append(jax.tree.map(np.asarray, metrics))
-            if hi == snapshot_at:
-                snapshot = learner
-            bar.update(hi - lo)
-            bar.set_postfix(
-                states=int(parts[-1].num_states[-1]),
-                data=int(parts[-1].num_data[-1]),
-                goals=int(sum(int(p.success.sum()) for p in parts)),
-            )
-    metrics = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
-    return learner, metrics, snapshot
-
-
-def last20(success) -> np.ndarray:
-    """Successes among the last 20 trials (fewer at the start), per trial: the paper's Fig. 13."""
-    c = np.concatenate([[0], np.cumsum(np.asarray(success, np.int64))])
-    i = np.arange(1, len(success) + 1)
-    return c[i] - c[np.maximum(i - 20, 0)]
-
-
-def last20_rate(success) -> np.ndarray:
-    """The paper's success rate of Fig. 13 per trial: successes in the last 20 trials / 20
-    (over the trials so far, while fewer than 20)."""
-    n = np.minimum(np.arange(1, len(success) + 1), 20)
-    return last20(success) / n
-
-
-HEADLINE_WINDOW = (1000, 1110)  # trials whose success_last20 the headline averages (Fig. 13's end)
-
-
-def headline(success, window=HEADLINE_WINDOW) -> dict:
-    """Mean of success_last20 over trials (lo, hi] of the window (the run's last 110 trials
-    when it is shorter than the window's end)."""
-    n = len(success)
-    lo, hi = window
-    if hi > n:
-        lo, hi = max(n - (hi - lo), 0), n
-    rate = last20_rate(success)
-    return {
-        "success_last20_mean": float(rate[lo:hi].mean()) if hi > lo else None,
-        "trials": [lo + 1, hi],
-    }
-
-
-def learning_ends(events) -> dict:
-    """How the given learning trials ended (goal, ball out, robot out, time-out)."""
-    events = np.asarray(events)
-    return {EVENT_NAMES[e]: int((events == e).sum()) for e in (GOAL, BALL_OUT, ROBOT_OUT, TIMEOUT)}
-
-
-def per_trial_payload(metrics) -> dict:
-    return {
-        "trials": int(len(metrics.success)),
-        "success": metrics.success.astype(int).tolist(),
-        "success_last20": [round(float(v), 4) for v in last20_rate(metrics.success)],
-        "success_last20_count": last20(metrics.success).tolist(),
-        "headline": headline(metrics.success),
-        "learning_ends_last_110": learning_ends(metrics.event[-110:]),
-        "num_states": metrics.num_states.tolist(),
-        "num_observed_states": metrics.num_observed_states.tolist(),
-        "num_data_per_trial": metrics.num_data.tolist(),
-        "ticks_per_trial": metrics.ticks.tolist(),
-        "final_num_states": int(metrics.num_states[-1]),
-        "final_num_observed_states": int(metrics.num_observed_states[-1]),
-        "num_data": int(metrics.num_data[-1]),
-        "search_ticks": int(metrics.ticks.sum()),
-        "learning_successes": int(metrics.success.sum()),
-        "splits": {
-            "policy_a": int(metrics.splits_a.sum()),
-            "policy_b": int(metrics.splits_b.sum()),
-            "refused": int(metrics.refused.sum()),
-        },
-    }
-
-
-def plot_learning(
-    path: Path,
-    metrics,
-    title: str,
-    change_trial: int | None = None,
-    greedy: float | None = None,
-    greedy_trials: int | None = None,
-) -> None:
-    """Fig. 13 / 15: success rate in the last 20 trials while learning (10 % random actions) and
-    the number of states; `greedy`: the final greedy policy's success, drawn at the right end."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    trials = np.arange(1, len(metrics.success) + 1)
-    fig, ax = plt.subplots(figsize=(7.5, 4.0))
-    ax.plot(
-        trials,
-        last20_rate(metrics.success),
-        color="tab:blue",
-        lw=1.0,
-        label="success rate, last 20 trials (learning, 10 % random)",
-    )
-    ax.set_xlabel("trial")
-    ax.set_ylabel("success rate in the last 20 trials", color="tab:blue")
-    ax.set_ylim(0, 1)
-    if greedy is not None:
-        ax.axhline(
-            greedy,
-            color="tab:green",
-            ls=":",
-            lw=1.5,
-            label=f"final greedy policy: {greedy:.1%}"
-            + (f" of {greedy_trials} trials" if greedy_trials else ""),
-        )
-    ax.legend(loc="upper left", fontsize=8)
-    ax2 = ax.twinx()
-    ax2.plot(trials, metrics.num_states, color="tab:red", lw=1.5, label="number of states")
-    ax2.set_ylabel("number of states", color="tab:red")
-    ax2.set_ylim(0, max(int(metrics.num_states.max()) + 2, 5))
-    if change_trial is not None:
-        ax.axvline(change_trial, color="k", ls="--", lw=1)
-        ax.text(change_trial, 0.7, " ball diameter x2", va="top", fontsize=8)
-    ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def abbreviation(name: str) -> str:
@@ -407,18 +106,6 @@ def plot_state_slice(path: Path, policy: m2.Method2Policy, scene, title: str) ->
         points=(z[near, 0] * scale[0], z[near, 2] * scale[2], "representatives near the slice"),
     )
     return {**info, "representatives_near_slice": int(near.sum())}
-
-
-def evaluate_policy(scene, params, learner, cfg, num_trials: int, seed: int, explore: float = 0.0):
-    """The shared harness on `num_trials` starts from `seed`; None when num_trials is 0."""
-    if num_trials <= 0:
-        return None
-    policy = m2.Method2Policy.from_learner(learner, scene, cfg, explore)
-    starts = make_starts(scene, params, num_trials, seed)
-    t0 = time.perf_counter()
-    out = evaluate(scene, params, starts, policy, seed)
-    out["eval_wall_seconds"] = time.perf_counter() - t0
-    return out
 
 
 def trace_policy(scene, params, starts, policy, seed: int = 0):
@@ -545,9 +232,7 @@ def main(argv=None) -> dict:
     parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110)
     args = smoke_overrides(parser.parse_args(argv))
     started = time.perf_counter()
-    scene, params = scene_with_fov(args.scene, args.fov)
-    cfg = build_config(args)
-    trainer = m2.make_trainer(cfg, scene, params)
+    scene, params, cfg, trainer = setup(args)
     t0 = time.perf_counter()
     learner, metrics, _ = train_with_progress(
         trainer, jax.random.PRNGKey(args.seed), args.trials, args.chunk, "method 2"
@@ -597,6 +282,7 @@ def main(argv=None) -> dict:
             "scene": args.scene,
             "seed": args.seed,
             "smoke": args.smoke,
+            "memory": args.memory,
             "config": cfg,
             "params": params,
             "train_wall_seconds": train_wall,

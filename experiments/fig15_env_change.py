@@ -15,17 +15,16 @@ import jax
 import numpy as np
 
 from experiments.common import base_parser, finish, positive_int, run_cli
-from experiments.fig13_incremental import (
+from experiments.method2_common import (
     add_common_args,
-    build_config,
     evaluate_policy,
-    last20_rate,
     per_trial_payload,
     plot_learning,
-    scene_with_fov,
+    setup,
     smoke_overrides,
     train_with_progress,
 )
+from sensorseg_jax.learning.curves import last20_rate
 from sensorseg_jax.methods import method2 as m2
 
 NAME = "fig15_env_change"
@@ -87,6 +86,11 @@ def recovery(success, change_trial: int, window: int, share: float = 0.8) -> dic
     return out
 
 
+def doubled_ball(params):
+    """The world from the change on: the same params with the ball diameter doubled."""
+    return params.replace(ball_diameter=2.0 * params.ball_diameter)
+
+
 def main(argv=None) -> dict:
     # More data and state slots than Fig. 13: the doubled ball adds a second sensor region.
     parser = add_common_args(
@@ -118,12 +122,10 @@ def main(argv=None) -> dict:
             f"--change-trial={args.change_trial} must be inside (0, --trials={args.trials})"
         )
     started = time.perf_counter()
-    scene, params = scene_with_fov(args.scene, args.fov)
-    after = params.replace(ball_diameter=2.0 * params.ball_diameter)
-    cfg = build_config(args)
-    trainer = m2.make_trainer(
-        cfg, scene, params, params_after=after, change_trial=args.change_trial
+    scene, params, cfg, trainer = setup(
+        args, params_after=doubled_ball, change_trial=args.change_trial
     )
+    after = doubled_ball(params)
     t0 = time.perf_counter()
     learner, metrics, at_change = train_with_progress(
         trainer,
@@ -184,6 +186,7 @@ def main(argv=None) -> dict:
             "scene": args.scene,
             "seed": args.seed,
             "smoke": args.smoke,
+            "memory": args.memory,
             "config": cfg,
             "train_wall_seconds": train_wall,
             "figures": ["fig15.png"],

@@ -1,83 +1,120 @@
 """Method 2 probes over several seeds at once (vmapped learners), for readings that single runs cannot settle.
 
-    python -m experiments.method2_multiseed [fig13 flags] [--seeds 4] [--ev 300] [--set split.var_threshold=0.001] --tag NAME
+    python -m experiments.method2_multiseed [method2_common flags] [--seeds 4] [--eval-trials 300] [--set split.var_threshold=0.001] --tag NAME
 
-One line per call: success over the last 110 learning trials (10 % random actions) per seed and
-mean, greedy success over --ev starts per seed, states, how the last 110 learning trials ended.
-Seeds are PRNGKey(100 + b). Used for the multi-seed numbers of docs/results.md ("Method 2's readings, measured";
-results/method2_readings/multiseed.txt).
+One line per call, and OUT/results.json: per seed and mean, the paper's measure
+(`curves.headline`: success_last20 mean over trials 1001-1110, or over the last 110 trials of a
+shorter run: trials 491-600 of the default 600), the raw learning success rate over those same
+trials (10 % random actions), greedy success over --eval-trials starts, states, how those
+learning trials ended. Learner b's key is PRNGKey(100 + seed + b) (--seed 0: 100, 101, ...); the
+greedy starts are those of seed + 1. Used for the multi-seed numbers of docs/results.md ("Method 2's
+readings, measured"; results/method2_readings/multiseed.txt, whose "learn tail" column is the raw
+success rate).
 """
 
-import sys
+from __future__ import annotations
+
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import fig13_incremental as f13
-from experiments.common import base_parser
-from sensorseg_jax.methods import method2 as m2
+from experiments.common import base_parser, finish, positive_int, run_cli
+from experiments.method2_common import add_common_args, evaluate_policy, setup, smoke_overrides
+from sensorseg_jax.learning import curves
 
-flags = sys.argv[1:]
-parser = f13.add_common_args(base_parser("x", ""), trials=600)
-parser.add_argument("--seeds", type=int, default=4)
-parser.add_argument("--ev", type=int, default=300)
-parser.add_argument(
-    "--set", nargs="*", default=[]
-)  # cfg overrides name=value (floats), split.name=value
-parser.add_argument("--tag", default="")
-args = parser.parse_args(flags)
-scene, params = f13.scene_with_fov(args.scene, args.fov)
-cfg = f13.build_config(args)
-for kv in args.set:
-    k, v = kv.split("=")
-    if k.startswith("split."):
-        cfg = cfg.replace(
-            split=cfg.split.replace(**{k[6:]: type(getattr(cfg.split, k[6:]))(float(v))})
-        )
-    else:
-        cur = getattr(cfg, k)
-        cfg = cfg.replace(
-            **{
-                k: (
-                    v
-                    if isinstance(cur, str)
-                    else type(cur)(float(v))
-                    if not isinstance(cur, bool)
-                    else v == "true"
-                )
+NAME = "method2_multiseed"
+CHUNK = 50  # trials per jitted call of the vmapped learners
+
+
+def main(argv=None) -> dict:
+    parser = add_common_args(
+        base_parser(NAME, __doc__.splitlines()[0]), trials=600, eval_trials=300
+    )
+    parser.set_defaults(chunk=CHUNK)
+    parser.add_argument("--seeds", type=positive_int, default=4, help="learners, vmapped")
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="NAME=VALUE",
+        help="Method2Config overrides: name=value, split.name=value (e.g. "
+        "split.var_threshold=0.001 q_init=zero replan=false)",
+    )
+    parser.add_argument("--tag", default="", help="name of the probe in the printed line")
+    args = smoke_overrides(parser.parse_args(argv), seeds=2)
+    started = time.perf_counter()
+    scene, params, cfg, trainer = setup(args, overrides=args.set)
+    B = args.seeds
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(100 + args.seed, 100 + args.seed + B))
+    run = jax.jit(jax.vmap(trainer.run, in_axes=(0, 0, None)))
+    learners = jax.vmap(lambda _: trainer.init())(jnp.arange(B))
+    t0 = time.perf_counter()
+    succ, events = [], []
+    for a in range(0, args.trials, args.chunk):
+        learners, met = run(learners, keys, jnp.arange(a, min(a + args.chunk, args.trials)))
+        succ.append(np.asarray(met.success))
+        events.append(np.asarray(met.event))
+    succ, events = np.concatenate(succ, 1), np.concatenate(events, 1)
+    train_wall = time.perf_counter() - t0
+    lo, hi = curves.headline_trials(args.trials)
+    seeds = []
+    for b in range(B):
+        learner = jax.tree.map(lambda x: x[b], learners)
+        ev = evaluate_policy(scene, params, learner, cfg, args.eval_trials, args.seed + 1)
+        seeds.append(
+            {
+                "key": 100 + args.seed + b,
+                "headline": curves.headline(succ[b]),
+                "learning_success_rate": float(succ[b, lo:hi].mean()),
+                "learning_ends": curves.learning_ends(events[b, lo:hi]),
+                "success_rate": ev["success_rate"],
+                "timeout_share": ev["failures"]["timeout"] / args.eval_trials,
+                "num_states": int(learner.num_regions),
             }
         )
-cfg = cfg.validate()
-tr = m2.make_trainer(cfg, scene, params)
-B = args.seeds
-keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(100, 100 + B))
-run = jax.jit(jax.vmap(tr.run, in_axes=(0, 0, None)))
-L = jax.vmap(lambda _: tr.init())(jnp.arange(B))
-t0 = time.time()
-succ = []
-ev_ = []
-for a in range(0, args.trials, 50):
-    L, met = run(L, keys, jnp.arange(a, min(a + 50, args.trials)))
-    succ.append(np.asarray(met.success))
-    ev_.append(np.asarray(met.event))
-succ = np.concatenate(succ, 1)
-events = np.concatenate(ev_, 1)
-tw = time.time() - t0
-g = []
-nst = []
-to = []
-for b in range(B):
-    Lb = jax.tree.map(lambda x: x[b], L)
-    ev = f13.evaluate_policy(scene, params, Lb, cfg, args.ev, 1)
-    g.append(ev["success_rate"])
-    nst.append(int(Lb.num_regions))
-    to.append(ev["failures"]["timeout"] / args.ev)
-tail = succ[:, -110:].mean(1)
-print(
-    f"{args.tag or ' '.join(flags)} | learn tail {tail.mean():.3f} {np.round(tail, 3)} | all {succ.mean():.3f} | greedy {np.mean(g):.3f} {np.round(g, 3)} "
-    f"| timeout {np.mean(to):.2f} | states {nst} | ends tail goal/ball/robot/to "
-    f"{[int((events[:, -110:] == e).sum()) for e in (1, 2, 3, 4)]} | {tw:.0f}s train {time.time() - t0:.0f}s",
-    flush=True,
-)
+    l20 = np.array([s["headline"]["success_last20_mean"] for s in seeds])
+    raw = np.array([s["learning_success_rate"] for s in seeds])
+    greedy = np.array([s["success_rate"] for s in seeds])
+    ends = curves.learning_ends(events[:, lo:hi])
+    summary = {
+        "trials": [lo + 1, hi],
+        "success_last20_mean": float(l20.mean()),
+        "learning_success_rate": float(raw.mean()),
+        "learning_success_rate_all_trials": float(succ.mean()),
+        "success_rate": float(greedy.mean()),
+        "timeout_share": float(np.mean([s["timeout_share"] for s in seeds])),
+        "learning_ends": ends,
+    }
+    payload = {
+        "tag": args.tag,
+        "set": args.set,
+        "summary": summary,
+        "seeds": seeds,
+        "eval_trials": args.eval_trials,
+        "scene": args.scene,
+        "fov_deg": args.fov,
+        "seed": args.seed,
+        "smoke": args.smoke,
+        "memory": args.memory,
+        "config": cfg,
+        "params": params,
+        "train_wall_seconds": train_wall,
+    }
+    path = finish(args.out, payload, started)
+    window = f"trials {lo + 1}-{hi}"
+    print(
+        f"{args.tag or ' '.join(argv or [])} | success_last20 mean over {window} {l20.mean():.3f} "
+        f"{np.round(l20, 3)} | success rate over {window} {raw.mean():.3f} {np.round(raw, 3)} "
+        f"| all {succ.mean():.3f} | greedy {greedy.mean():.3f} {np.round(greedy, 3)} "
+        f"| timeout {summary['timeout_share']:.2f} | states {[s['num_states'] for s in seeds]} "
+        f"| ends over {window} goal/ball/robot/to {list(ends.values())} | {train_wall:.0f}s train "
+        f"{time.perf_counter() - t0:.0f}s -> {path}",
+        flush=True,
+    )
+    return payload
+
+
+if __name__ == "__main__":
+    run_cli(main)

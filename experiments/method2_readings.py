@@ -3,9 +3,10 @@
     python -m experiments.method2_readings [--trials 600] [--eval-trials 1000] [--only NAME ...]
 
 Each variant is fig13's learner with one or two readings changed from a base (the
-flags of `experiments.fig13_incremental`); per variant: the paper's measure (successes
-in the last 20 trials while learning, mean over the last 110 trials), the greedy success
-over --eval-trials starts with the failure counts, the states, and the time-out
+flags of `experiments.method2_common.add_common_args`); per variant: the paper's measure
+(`headline`: successes in the last 20 trials while learning, mean over trials 1001-1110, or
+over the last 110 trials of a shorter run: `sensorseg_jax.learning.curves.headline`), the
+greedy success over --eval-trials starts with the failure counts, the states, and the time-out
 diagnosis (`fig13_incremental.timeout_diagnosis`). Variants already in OUT/results.json
 with the same settings are kept (--fresh recomputes).
 """
@@ -19,13 +20,21 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments import fig13_incremental as f13
 from experiments.common import base_parser, finish, nonneg_int, positive_int, run_cli
+from experiments.fig13_incremental import timeout_diagnosis
+from experiments.method2_common import (
+    add_common_args,
+    evaluate_policy,
+    setup,
+    smoke_overrides,
+    train_with_progress,
+)
+from sensorseg_jax.learning import curves
 from sensorseg_jax.methods import method2 as m2
 
 NAME = "method2_readings"
 
-# name -> flags of fig13_incremental (on top of its defaults)
+# name -> flags of method2_common.add_common_args (on top of its defaults)
 VARIANTS = {
     "fov36": ["--fov", "36"],
     "base": [],
@@ -58,39 +67,52 @@ def world(params, changes: dict):
     return params.replace(**typed).validate()
 
 
+def upgraded(row: dict) -> dict:
+    """A variant saved before `headline`, with the headline's keys instead of its
+    `success_last20_tail_mean` over the last `tail_trials` (110) trials: for runs of 129 to 1110
+    trials the same number as `curves.headline`."""
+    if "success_last20_tail_mean" not in row:
+        return row
+    row = dict(row)
+    mean = row.pop("success_last20_tail_mean")
+    tail = row.pop("tail_trials", min(110, row["trials"]))
+    row["headline"] = {
+        "success_last20_mean": mean,
+        "trials": [row["trials"] - tail + 1, row["trials"]],
+    }
+    return row
+
+
 def run_variant(
     flags, trials: int, eval_trials: int, diag_trials: int, seed: int, changes: dict
 ) -> dict:
-    parser = f13.add_common_args(base_parser("fig13_incremental", ""), trials=trials)
+    parser = add_common_args(base_parser("fig13_incremental", ""), trials=trials)
     args = parser.parse_args(flags + ["--trials", str(trials), "--seed", str(seed)])
-    scene, params = f13.scene_with_fov(args.scene, args.fov)
-    params = world(params, changes)
-    cfg = f13.build_config(args)
+    scene, params, cfg, trainer = setup(args, world=lambda p: world(p, changes))
     t0 = time.perf_counter()
-    learner, metrics, _ = f13.train_with_progress(
-        m2.make_trainer(cfg, scene, params),
+    learner, metrics, _ = train_with_progress(
+        trainer,
         jax.random.PRNGKey(seed),
         trials,
         args.chunk,
         " ".join(flags) or "base",
     )
     train_wall = time.perf_counter() - t0
-    ev = f13.evaluate_policy(scene, params, learner, cfg, eval_trials, seed + 1)
-    ev_x = f13.evaluate_policy(scene, params, learner, cfg, eval_trials // 2, seed + 1, cfg.explore)
+    ev = evaluate_policy(scene, params, learner, cfg, eval_trials, seed + 1)
+    ev_x = evaluate_policy(scene, params, learner, cfg, eval_trials // 2, seed + 1, cfg.explore)
     policy = m2.Method2Policy.from_learner(learner, scene, cfg)
-    diag = f13.timeout_diagnosis(scene, params, policy, diag_trials, seed + 1)
-    l20 = f13.last20(metrics.success) / 20.0
-    tail = min(110, trials)
+    diag = timeout_diagnosis(scene, params, policy, diag_trials, seed + 1)
+    # the best 20-trial count / 20 (not last20_rate: a goal in trial 1 would read as 100 %)
+    l20_max = float((curves.last20(metrics.success) / 20.0).max())
     return {
         "flags": flags,
         "trials": trials,
         "seed": seed,
         "world": changes,
-        "success_last20_tail_mean": float(l20[-tail:].mean()),
-        "tail_trials": tail,
-        "success_last20_max": float(l20.max()),
+        "headline": curves.headline(metrics.success),
+        "success_last20_max": l20_max,
         "learning_success": float(metrics.success.mean()),
-        "learning_ends_last": f13.learning_ends(metrics.event[-tail:]),
+        "learning_ends_last": curves.learning_ends(metrics.event[-110:]),
         "success_rate": ev["success_rate"],
         "eval": ev,
         "timeout_diagnosis": diag,
@@ -134,15 +156,14 @@ def main(argv=None) -> dict:
         help="scene param overrides for every variant (e.g. ball_decay_period=1.0 walls=true); "
         "variants are stored under NAME@overrides",
     )
-    args = parser.parse_args(argv)
+    args = smoke_overrides(parser.parse_args(argv), trials=20, eval_trials=50)
     changes = dict(kv.split("=", 1) for kv in args.world)
     suffix = ("@" + ",".join(args.world)) if args.world else ""
-    if args.smoke:
-        args.trials, args.eval_trials, args.diag_trials = 20, 50, 20
     started = time.perf_counter()
     out = Path(args.out)
     path = out / "results.json"
     done = json.loads(path.read_text()).get("variants", {}) if path.exists() else {}
+    done = {name: upgraded(r) for name, r in done.items()}
     names = args.only or list(VARIANTS)
     for base_name in names:
         flags, name = VARIANTS[base_name], base_name + suffix
@@ -163,7 +184,8 @@ def main(argv=None) -> dict:
         )
         r = done[name]
         print(
-            f"{name}: last20 tail {r['success_last20_tail_mean']:.3f}, greedy {r['success_rate']:.3f} "
+            f"{name}: last20 mean over trials {r['headline']['trials']} "
+            f"{r['headline']['success_last20_mean']:.3f}, greedy {r['success_rate']:.3f} "
             f"(with 10 % random actions {r.get('success_rate_with_exploration')}) "
             f"learning ends {r.get('learning_ends_last')} "
             f"{r['eval']['failures']}, states {r['final_num_states']}, diag "
@@ -173,7 +195,7 @@ def main(argv=None) -> dict:
         finish(out, {"variants": done, "smoke": args.smoke}, started)
     for name, r in done.items():
         print(
-            f"{name:40s} last20 {r['success_last20_tail_mean']:.3f} greedy {r['success_rate']:.3f} "
+            f"{name:40s} last20 {r['headline']['success_last20_mean']:.3f} greedy {r['success_rate']:.3f} "
             f"states {r['final_num_states']:3d}"
         )
     return {"variants": done}

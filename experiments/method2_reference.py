@@ -26,9 +26,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import fig13_incremental as f13
 from experiments.common import base_parser, finish, positive_int, run_cli, seed_list
+from experiments.method2_common import (
+    add_method2_args,
+    setup,
+    smoke_overrides,
+    train_with_progress,
+)
 from sensorseg_jax.learning import controllers as C
+from sensorseg_jax.learning import curves
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.learning.policy import (
@@ -120,10 +126,8 @@ def tabular(
     }
 
 
-def one_seed(args, scene, params, seed: int, starts, val) -> dict:
-    cfg = f13.build_config(args)
-    trainer = m2.make_trainer(cfg, scene, params)
-    learner, metrics, _ = f13.train_with_progress(
+def one_seed(args, scene, params, cfg, trainer, seed: int, starts, val) -> dict:
+    learner, metrics, _ = train_with_progress(
         trainer, jax.random.PRNGKey(seed), cfg.num_trials, args.chunk, f"method 2, seed {seed}"
     )
     budget = int(np.sum(metrics.ticks))
@@ -142,7 +146,7 @@ def one_seed(args, scene, params, seed: int, starts, val) -> dict:
         "method2": {
             "num_states": nr,
             "num_data": int(data.s.shape[0]),
-            "success_last20_mean_last_110": float(np.mean(f13.last20_rate(metrics.success)[-110:])),
+            "headline": curves.headline(metrics.success),
             "success_rate": own["success_rate"],
             "failures": own["failures"],
         },
@@ -256,7 +260,7 @@ def main(argv=None) -> dict:
     parser.add_argument(
         "--region-capacity", type=positive_int, default=64, help="method 2's state slots (static)"
     )
-    f13.add_method2_args(parser)
+    add_method2_args(parser)
     parser.add_argument(
         "--chunk", type=positive_int, default=10, help="trials per jitted call (progress bar)"
     )
@@ -275,18 +279,17 @@ def main(argv=None) -> dict:
         default=5_120_000,
         help="ticks for the frozen partition's second, long Q-learning",
     )
-    args = parser.parse_args(argv)
+    args = smoke_overrides(parser.parse_args(argv))
     if args.smoke:
-        args.trials, args.eval_trials = min(args.trials, 30), min(args.eval_trials, 100)
         args.seeds, args.long_budget, args.val_trials = args.seeds[:1], 256 * 250, 50
     started = time.perf_counter()
     args.scene = "paper"  # the hand grid and the law read the paper scene's features and kinematics
-    scene, params = f13.scene_with_fov(args.scene, args.fov)
+    scene, params, cfg, trainer = setup(args)
     starts = ev.make_starts(scene, params, args.eval_trials, args.seed)
     val = ev.make_starts(
         scene, params, args.val_trials, args.seed + 1_000_003
     )  # as experiments.table1
-    rows = [one_seed(args, scene, params, s, starts, val) for s in args.seeds]
+    rows = [one_seed(args, scene, params, cfg, trainer, s, starts, val) for s in args.seeds]
     law = laws(scene, params, starts)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "reference.md").write_text(markdown(rows, args.fov, law))
@@ -297,7 +300,8 @@ def main(argv=None) -> dict:
         "scene": args.scene,
         "seed": args.seed,
         "smoke": args.smoke,
-        "config": f13.build_config(args),
+        "memory": args.memory,
+        "config": cfg,
         "params": params,
     }
     path = finish(args.out, payload, started)

@@ -119,7 +119,7 @@ def make_env(scene_name: str, cfg: PPOConfig, seed: int = 0):
     if scene_name == "paper":
         extra = {}
         if cfg.fov_deg is not None:
-            from experiments.fig13_incremental import scene_with_fov
+            from sensorseg_jax.scenes import scene_with_fov
 
             extra["scene"], extra["params"] = scene_with_fov("paper", cfg.fov_deg)
         if cfg.memory != "lost_side":  # the same memory (and odometry fit) as Table 1's rows

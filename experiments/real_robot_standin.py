@@ -31,15 +31,13 @@ import jax
 import numpy as np
 
 from experiments.common import base_parser, finish, positive_float, positive_int, run_cli
-from experiments.fig13_incremental import (
-    abbreviation,
+from experiments.fig13_incremental import abbreviation, ball_goal_plane, plot_state_slice
+from experiments.method2_common import (
     add_method2_args,
-    ball_goal_plane,
     evaluate_policy,
+    memory_scene,
     per_trial_payload,
     plot_learning,
-    plot_state_slice,
-    scene_with_fov,
     train_with_progress,
 )
 from sensorseg_jax.learning import evaluation as ev
@@ -48,6 +46,7 @@ from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.plotting.states import state_map_figure
 from sensorseg_jax.results import load_or_run
+from sensorseg_jax.scenes import scene_with_fov
 
 NAME = "real_robot_standin"
 ENGINES = ("mjx", "mujoco_c")  # the scenes that have the stand-in
@@ -159,6 +158,7 @@ def run_method2(scene, params, cfg: m2.Method2Config, args, out: Path) -> dict:
         "capacity": m2.check_capacity(cfg, metrics),
         "train_wall_seconds": train_wall,
         "config": cfg,
+        "memory": args.memory,
         "paper": PAPER["method2"],
         "figures": ["fig18.png", "method2_learning.png"],
     }
@@ -239,10 +239,13 @@ def main(argv=None) -> dict:
     cfg2 = method2_config(args)
     cfg1 = M.Method1Config(action_ticks=args.action_ticks)
     common = {"scene": args.scene, "seed": args.seed, "eval_trials": args.eval_trials}
+    # --memory is method 2's (method 1 keeps the paper's lost side); the paper's memory leaves
+    # the saved part's spec as it was, so parts saved before the flag existed are reused.
+    memory = {} if args.memory == "lost_side" else {"memory": args.memory}
     part2 = load_or_run(
         out / "parts" / "method2.json",
-        {**common, "params": params, "method2": cfg2, "trials": args.trials},
-        lambda: run_method2(scene, params, cfg2, args, out),
+        {**common, "params": params, "method2": cfg2, "trials": args.trials, **memory},
+        lambda: run_method2(memory_scene(args, scene, params), params, cfg2, args, out),
         args.fresh,
     )
     part1 = load_or_run(
@@ -258,6 +261,7 @@ def main(argv=None) -> dict:
         "scene": args.scene,
         "standin": True,
         "fov_deg": args.fov,
+        "memory": args.memory,
         "method1_fov_deg": args.method1_fov,
         "params_method1": params1,
         "params": params,

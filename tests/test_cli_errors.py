@@ -139,6 +139,15 @@ COUNT_CASES = {
         (["--views", "0"], "argument --views: 0 must be a view angle in (0, 180) degrees"),
         (["--trials", "0"], "argument --trials: 0 must be an int >= 1"),
     ],
+    "experiments.method2_multiseed": [
+        (["--seeds", "0"], "argument --seeds: 0 must be an int >= 1"),
+        # a ParamError from the overrides, before any scene is built: run_cli's one line
+        (["--set", "nosuch=1"], "--set nosuch: Method2Config has no field 'nosuch'"),
+        (
+            ["--set", "split.var_threshold=low"],
+            "--set split.var_threshold='low': expected a number",
+        ),
+    ],
     "experiments.method2_reference": [
         (["--long-budget", "0"], "argument --long-budget: 0 must be an int >= 1"),
         (["--seeds", "0,0"], "argument --seeds:"),

@@ -70,7 +70,12 @@ def test_eviction_rule_when_full():
     data, i = _add(data, [0.0], [3.0], m=2)
     assert int(i) == -1 and int(data.overflow) == 2
     cfg = m2.Method2Config(data_capacity=2, on_full="error")
-    metrics = m2.TrialMetrics(*(jnp.zeros(1) for _ in range(10)), data_overflow=data.overflow[None])
+    metrics = m2.TrialMetrics(
+        *(jnp.zeros(1) for _ in range(10)),
+        data_overflow=data.overflow[None],
+        num_updates=jnp.zeros(1),
+        td_error=jnp.zeros(1),
+    )
     with pytest.raises(m2.CapacityError, match="data_capacity=2"):
         m2.check_capacity(cfg, metrics)
     assert m2.check_capacity(cfg.replace(on_full="evict"), metrics)["data_overflow"] == 2
@@ -416,12 +421,13 @@ def test_reward_readings_switch_as_documented():
 
 
 def test_the_experiments_camera_is_the_method2_sections_65_degrees_with_36_as_ablation():
-    from experiments import fig13_incremental as f13
     from experiments.common import base_parser
+    from experiments.method2_common import add_common_args
+    from sensorseg_jax.scenes import scene_with_fov
 
-    parser = f13.add_common_args(base_parser("fig13_incremental", ""), trials=10)
+    parser = add_common_args(base_parser("fig13_incremental", ""), trials=10)
     assert parser.parse_args([]).fov == 65.0 and parser.parse_args(["--fov", "36"]).fov == 36.0
-    wide, narrow = (f13.scene_with_fov("paper", f)[1] for f in (65.0, 36.0))
+    wide, narrow = (scene_with_fov("paper", f)[1] for f in (65.0, 36.0))
     assert wide.camera.fov_deg == 65.0 and narrow.camera.fov_deg == 36.0
     assert float(wide.camera.focal_px) == pytest.approx(256.0 / np.tan(np.deg2rad(32.5)), rel=1e-5)
     # A ball 25 deg off the heading, 1 m ahead: in view at 65 deg, out of view at 36 deg.

@@ -35,7 +35,7 @@ from sensorseg_jax.learning.policy import Policy
 from sensorseg_jax.methods import local_models as lm
 from sensorseg_jax.params import ParamError
 from sensorseg_jax.pytree import pytree_dataclass, static
-from sensorseg_jax.scenes.base import GOAL, RUNNING, TIMEOUT, Scene
+from sensorseg_jax.scenes.base import GOAL, RUNNING, TIMEOUT, Scene, SceneState
 from sensorseg_jax.sensing import memory as MEM
 from sensorseg_jax.sensing.obs import Obs
 
@@ -45,6 +45,7 @@ REWARD_ON = ("action", "failure", "failure_timeout")
 FAILURE_VALUES = ("forever", "once")
 OUTCOME_LABELS = ("action", "trial", "value")
 TIE_BREAKS = ("random", "first")
+LOST_VECTORS = ("memory", "constants")
 Q_INITS = ("zero", "otherwise")
 
 
@@ -59,6 +60,10 @@ class Method2Config:
     eps: float = 0.2  # merge radius, normalised units (a fifth of a feature range)
     beta: float = 0.2  # running-mean rate of the merge rule
     lost_value: float = 2.0  # |constant| given to the features of an object out of view
+    # On a scene with memory (scenes.memory.with_memory; docs/readings.md, Memory): a lost object's
+    # features are its memory ("memory") or the paper's +-lost_value ("constants"). Without
+    # memory (lost_side) they are always the constants.
+    lost_vectors: str = static("memory")
     split: lm.SplitRule = lm.SplitRule()
     alpha: float = 0.25  # Q-learning rate
     gamma: float = 0.9  # discount (docs/results.md: measured against 0.95 and 0.99)
@@ -99,6 +104,8 @@ class Method2Config:
             )
         if self.q_init not in Q_INITS:
             raise ParamError(f"q_init={self.q_init!r} must be one of {Q_INITS}")
+        if self.lost_vectors not in LOST_VECTORS:
+            raise ParamError(f"lost_vectors={self.lost_vectors!r} must be one of {LOST_VECTORS}")
         if self.tie_break not in TIE_BREAKS:
             raise ParamError(f"tie_break={self.tie_break!r} must be one of {TIE_BREAKS}")
         if self.on_full not in ON_FULL:
@@ -138,11 +145,19 @@ def feature_objects(scene: Scene) -> np.ndarray:
     )
 
 
-def encode(obs: Obs, scale, objects, lost_value):
-    """Normalised sensor vector with the lost-object constants (module docstring, step 1)."""
+def encode(obs: Obs, scale, objects, lost_value, lost_constants: bool = True):
+    """Normalised sensor vector with the lost-object constants (module docstring, step 1);
+    `lost_constants=False`: a lost object keeps its features (the memory's, on a memory scene)."""
     z = obs.x / scale
+    if not lost_constants:
+        return z.astype(jnp.float32)
     lost = ~obs.visible[objects]
     return jnp.where(lost, obs.side[objects] * lost_value, z).astype(jnp.float32)
+
+
+def lost_constants(config: Method2Config, scene: Scene) -> bool:
+    """Whether lost objects read as the paper's constants (`Method2Config.lost_vectors`)."""
+    return config.lost_vectors == "constants" or scene.memory_kind == "lost_side"
 
 
 def same_visibility(a: Obs, b: Obs):
@@ -274,6 +289,26 @@ class Learner:
     Q: jnp.ndarray  # f32[R, R + M + 1]
     action_id: jnp.ndarray  # i32 actions so far (tags data for policy B)
     refused_at: jnp.ndarray  # f32[R, M] see local_models.segment
+    updates: jnp.ndarray  # f32[R, R + M + 1] Q updates per state-action (a split's halves share)
+
+
+@pytree_dataclass
+class TrialCarry:
+    """The loop state of one learning trial (`make_trainer`), tick to tick."""
+
+    scene_state: SceneState
+    state: jnp.ndarray  # i32 the state the current action started in
+    action: jnp.ndarray  # i32 the current action
+    value: jnp.ndarray  # f32 max_a Q of that state when the action started (outcome "value")
+    action_ticks: jnp.ndarray  # i32 ticks the current action has run
+    first: jnp.ndarray  # bool the trial's first tick (no action to finish yet)
+    primitive: jnp.ndarray  # i32 the primitive sent last tick
+    run_length: jnp.ndarray  # i32 ticks in a row that primitive has been sent (settle_ticks)
+    last_seen: jnp.ndarray  # f32[d] the last sensor vector with ball and goal in view
+    learner: "Learner"
+    key: jnp.ndarray
+    num_updates: jnp.ndarray  # i32 Q updates this trial
+    td_error: jnp.ndarray  # f32 sum of |TD error| over them
 
 
 @pytree_dataclass
@@ -289,6 +324,8 @@ class TrialMetrics:
     refused: jnp.ndarray
     capacity_hit: jnp.ndarray  # a split was wanted with the region capacity full
     data_overflow: jnp.ndarray  # cumulative observations under the eviction rule
+    num_updates: jnp.ndarray  # Q updates (actions that ended) in this trial
+    td_error: jnp.ndarray  # mean |TD error| of those updates (0 when none)
 
 
 def num_actions(config: Method2Config, num_primitives: int) -> int:
@@ -315,6 +352,7 @@ def init_learner(config: Method2Config, dim: int, num_primitives: int) -> Learne
         Q=jnp.full((R, num_actions(config, M)), initial_q(config), jnp.float32),
         action_id=jnp.int32(0),
         refused_at=jnp.zeros((R, M)),
+        updates=jnp.zeros((R, num_actions(config, M))),
     )
 
 
@@ -374,6 +412,7 @@ def make_trainer(
     R = config.region_capacity
     scale = jnp.asarray(scene.feature_scale)
     objects = jnp.asarray(feature_objects(scene))
+    constants = lost_constants(config, scene)
     if (params_after is None) != (change_trial is None):
         raise ParamError("give both params_after and change_trial, or neither")
 
@@ -398,54 +437,47 @@ def make_trainer(
         )
 
     def run_trial(cfg, L: Learner, key, p):
-        enc = lambda o: encode(o, scale, objects, cfg.lost_value)  # noqa: E731
+        enc = lambda o: encode(o, scale, objects, cfg.lost_value, constants)  # noqa: E731
         k_reset, k_loop = jax.random.split(key)
-        s0 = scene.reset(k_reset, p)
         first_id = L.action_id  # the trial's first action (policy B with outcome_label="trial")
 
-        def body(c):
-            st, cur_r, cur_a, cur_v, a_ticks, first, prev_prim, run_len, last_seen, L, k = c
-            k, k_act = jax.random.split(k)
+        def body(c: TrialCarry) -> TrialCarry:
+            st, L = c.scene_state, c.learner
+            k, k_act = jax.random.split(c.key)
             z = enc(st.obs)
-            last_seen = jnp.where(st.obs.observed, z, last_seen)
+            last_seen = jnp.where(st.obs.observed, z, c.last_seen)
             d2 = lm.sq_dists(L.data.s, z)  # shared by the classification and the merge rule
             r = lm.classify(L.data, z, d2)
-            changed = first | (r != cur_r) | (a_ticks >= cfg.max_action_ticks)
+            changed = c.first | (r != c.state) | (c.action_ticks >= cfg.max_action_ticks)
             mask = mask_at(L, r, z, st.obs)
-            finish = changed & ~first
-            Q = _q_update(
-                L.Q,
-                cur_r,
-                cur_a,
-                step_reward(cfg) + cfg.gamma * masked_max(L.Q[r], mask),
-                cfg.alpha,
-                finish,
-            )
+            finish = changed & ~c.first
+            v_next = masked_max(L.Q[r], mask)
+            target = step_reward(cfg) + cfg.gamma * v_next
+            Q = _q_update(L.Q, c.state, c.action, target, cfg.alpha, finish)
+            td = jnp.where(finish, jnp.abs(target - L.Q[c.state, c.action]), 0.0)
             # Policy B's label of the action that just ended (outcome_label): "action" and "value"
             # label every action, "trial" only the whole trial at its end.
             per_action = cfg.outcome_label != "trial"
-            v_next = masked_max(L.Q[r], mask)
             desirable = (
-                (v_next > cur_v).astype(jnp.float32) if cfg.outcome_label == "value" else 0.0
+                (v_next > c.value).astype(jnp.float32) if cfg.outcome_label == "value" else 0.0
             )
             data = lm.label_outcome(L.data, L.action_id, desirable, finish & per_action)
             act_id = L.action_id + finish
             a_new = epsilon_greedy(Q[r], mask, k_act, cfg.explore, config.tie_break)
-            cur_a = jnp.where(changed, a_new, cur_a)
-            cur_r = jnp.where(changed, r, cur_r)
-            cur_v = jnp.where(changed, masked_max(Q[r], mask), cur_v)
-            a_ticks = jnp.where(changed, 0, a_ticks)
+            cur_a = jnp.where(changed, a_new, c.action)
+            cur_r = jnp.where(changed, r, c.state)
+            cur_v = jnp.where(changed, masked_max(Q[r], mask), c.value)
             prim = jnp.where(
                 changed | cfg.replan,
                 primitive_for(cur_a, r, z, L.models, L.targets, L.goal_view),
-                prev_prim,
+                c.primitive,
             )
             nst = scene.step(st, prim, p)
             z2 = enc(nst.obs)
             # Ticks in a row this primitive has been applied. z2 - z shows the motion of earlier
             # ticks (image delay, motor lag), so a datum is recorded only once that motion was
             # this primitive's too (`settle_ticks`).
-            run_len = jnp.where(first | (prim != prev_prim), 1, run_len + 1)
+            run_len = jnp.where(c.first | (prim != c.primitive), 1, c.run_length + 1)
             keep = (
                 same_visibility(st.obs, nst.obs)
                 & (nst.event == RUNNING)
@@ -462,45 +494,59 @@ def make_trainer(
                 r2 = lm.classify(data, z2)
                 mask2 = mask_at(L, r2, z2, nst.obs)
                 target = terminal_target(cfg, nst.event, masked_max(Q[r2], mask2))
-                return _q_update(Q, cur_r, cur_a, target, cfg.alpha, True)
+                return _q_update(Q, cur_r, cur_a, target, cfg.alpha, True), jnp.abs(
+                    target - Q[cur_r, cur_a]
+                )
 
-            Q = jax.lax.cond(done, terminal, lambda Q: Q, Q)
+            Q, end_td = jax.lax.cond(done, terminal, lambda Q: (Q, jnp.float32(0.0)), Q)
+            td = td + end_td
+            updates = L.updates.at[c.state, c.action].add(finish).at[cur_r, cur_a].add(done)
             data = lm.label_outcome(data, act_id, goal, done, None if per_action else first_id)
             # The goal view: running mean of the last observed vector before each goal.
             n_g = L.goal_count + goal
             gv = jnp.where(
                 goal, L.goal_view + (last_seen - L.goal_view) / jnp.maximum(n_g, 1.0), L.goal_view
             )
-            L = L.replace(data=data, Q=Q, action_id=act_id + done, goal_view=gv, goal_count=n_g)
-            return (
-                nst,
-                cur_r,
-                cur_a,
-                cur_v,
-                a_ticks + 1,
-                jnp.bool_(False),
-                prim,
-                run_len,
-                last_seen,
-                L,
-                k,
+            L = L.replace(
+                data=data,
+                Q=Q,
+                action_id=act_id + done,
+                goal_view=gv,
+                goal_count=n_g,
+                updates=updates,
+            )
+            return TrialCarry(
+                scene_state=nst,
+                state=cur_r,
+                action=cur_a,
+                value=cur_v,
+                action_ticks=jnp.where(changed, 1, c.action_ticks + 1),
+                first=jnp.bool_(False),
+                primitive=prim,
+                run_length=run_len,
+                last_seen=last_seen,
+                learner=L,
+                key=k,
+                num_updates=c.num_updates + finish + done,
+                td_error=c.td_error + td,
             )
 
-        init = (
-            s0,
-            jnp.int32(0),
-            jnp.int32(0),
-            jnp.float32(0.0),
-            jnp.int32(0),
-            jnp.bool_(True),
-            jnp.int32(0),
-            jnp.int32(0),
-            jnp.zeros(d),
-            L,
-            k_loop,
+        init = TrialCarry(
+            scene_state=scene.reset(k_reset, p),
+            state=jnp.int32(0),
+            action=jnp.int32(0),
+            value=jnp.float32(0.0),
+            action_ticks=jnp.int32(0),
+            first=jnp.bool_(True),
+            primitive=jnp.int32(0),
+            run_length=jnp.int32(0),
+            last_seen=jnp.zeros(d),
+            learner=L,
+            key=k_loop,
+            num_updates=jnp.int32(0),
+            td_error=jnp.float32(0.0),
         )
-        final, *_, L, _ = jax.lax.while_loop(lambda c: c[0].event == RUNNING, body, init)
-        return final, L
+        return jax.lax.while_loop(lambda c: c.scene_state.event == RUNNING, body, init)
 
     def end_of_trial(cfg, L: Learner):
         old = L.data.region
@@ -515,7 +561,9 @@ def make_trainer(
             L.refused_at,
         )
         T = transition_matrix(old, data.region, data.valid, R)
-        Q = jnp.where(nr > L.num_regions, reuse_q(L.Q, T, initial_q(cfg)), L.Q)
+        split = nr > L.num_regions
+        Q = jnp.where(split, reuse_q(L.Q, T, initial_q(cfg)), L.Q)
+        updates = jnp.where(split, reuse_q(L.updates, T), L.updates)
         targets, ok = region_targets(data, nr, R)
         return L.replace(
             data=data,
@@ -525,6 +573,7 @@ def make_trainer(
             target_ok=ok,
             Q=Q,
             refused_at=refused,
+            updates=updates,
         ), stats
 
     def init():
@@ -532,7 +581,8 @@ def make_trainer(
 
     def run(L: Learner, key, trials, cfg: Method2Config = config):
         def one(L, trial):
-            final, L = run_trial(cfg, L, jax.random.fold_in(key, trial), params_at(trial))
+            end = run_trial(cfg, L, jax.random.fold_in(key, trial), params_at(trial))
+            final, L = end.scene_state, end.learner
             L, stats = end_of_trial(cfg, L)
             metrics = TrialMetrics(
                 success=final.event == GOAL,
@@ -546,6 +596,8 @@ def make_trainer(
                 refused=stats.refused,
                 capacity_hit=stats.capacity_hit,
                 data_overflow=L.data.overflow,
+                num_updates=end.num_updates,
+                td_error=end.td_error / jnp.maximum(end.num_updates, 1),
             )
             return L, metrics
 
@@ -609,6 +661,7 @@ class Method2Policy(Policy):
     action_set: str = static("goal")
     num_neighbours: int = static(0)
     tie_break: str = static("random")
+    lost_constants: bool = static(True)
 
     @classmethod
     def from_learner(
@@ -631,6 +684,7 @@ class Method2Policy(Policy):
             action_set=config.action_set,
             num_neighbours=config.num_neighbours,
             tie_break=config.tie_break,
+            lost_constants=lost_constants(config, scene),
         )
 
     @property
@@ -638,7 +692,7 @@ class Method2Policy(Policy):
         return self.models.b.shape[1]
 
     def state_of(self, obs: Obs):
-        z = encode(obs, self.scale, self.objects, self.lost_value)
+        z = encode(obs, self.scale, self.objects, self.lost_value, self.lost_constants)
         return lm.classify(self.data, z), z
 
     def init(self, obs):
@@ -685,6 +739,7 @@ __all__ = [
     "Method2Config",
     "Learner",
     "TrialMetrics",
+    "TrialCarry",
     "CapacityError",
     "ACTION_SETS",
     "make_train",
@@ -695,6 +750,8 @@ __all__ = [
     "check_capacity",
     "feature_objects",
     "encode",
+    "lost_constants",
+    "LOST_VECTORS",
     "same_visibility",
     "action_mask",
     "desired_primitive",

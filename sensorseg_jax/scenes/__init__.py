@@ -48,6 +48,19 @@ def make_scene(name: str, **kwargs) -> Scene:
     return _FACTORIES[name](**kwargs)
 
 
+def scene_with_fov(name: str, fov: float, **kwargs):
+    """(scene, params) with the camera's visual angle set to `fov` degrees. The MJX and C MuJoCo
+    scenes bake the camera into their MJCF, so those are rebuilt for it."""
+    scene = make_scene(name, **kwargs)
+    params = scene.default_params()
+    params = params.replace(camera=params.camera.replace(fov_deg=float(fov)))
+    if name != "paper":
+        kwargs.pop("standin", None)
+        scene = make_scene(name, params=params, **kwargs)
+        params = scene.default_params()
+    return scene, params.validate()
+
+
 __all__ = [
     "Scene",
     "SceneState",
@@ -55,6 +68,7 @@ __all__ = [
     "PaperScene",
     "make_scene",
     "register_scene",
+    "scene_with_fov",
     "scene_names",
     "RUNNING",
     "GOAL",

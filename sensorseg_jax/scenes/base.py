@@ -48,6 +48,7 @@ class Scene:
     feature_names: Sequence[str] = ()
     feature_ranges: Sequence[tuple[float, float]] = ()  # nominal (low, high) per feature
     num_objects: int = 1  # entries of Obs.visible
+    memory_kind: str = "lost_side"  # what x holds of a lost object (scenes.memory.with_memory)
 
     @property
     def num_primitives(self) -> int:

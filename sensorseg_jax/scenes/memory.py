@@ -41,6 +41,7 @@ class MemoryScene(Scene):
 
     def __init__(self, inner: Scene, config: MEM.MemoryConfig, model: MEM.OdometryModel | None):
         self.inner, self.config, self.kind, self.model = inner, config, config.kind, model
+        self.memory_kind = self.kind
         if self.kind == "odometry" and model is None:
             raise ParamError("memory kind 'odometry' needs a fitted model (with_memory fits one)")
         self.name = inner.name
