@@ -20,6 +20,7 @@ import numpy as np
 
 from experiments.common import base_parser, finish, run_cli
 from experiments.method2_common import (
+    Checkpoints,
     add_common_args,
     evaluate_policy,
     per_trial_payload,
@@ -194,12 +195,14 @@ def timeout_diagnosis(scene, params, policy, num_trials: int, seed: int, top: in
 def q_table_summary(learner: m2.Learner, cfg: m2.Method2Config, scene) -> dict:
     """What the final Q-table can tell apart. Per state: its data (and how many have ball and goal
     in view), its Q over the repeated primitives and the goal approach, and the best and the spread
-    (best - worst) of those it can choose (the approach only where ball and goal are in view).
+    (best - worst) of those it can choose (the approach only where ball and goal are in view), and
+    its Q updates per action (`Learner.updates`; a split's two halves both keep the parent's).
     `initial_q` is where every value starts; an action never on a path to a goal stays near it
     (docs/results.md, "Method 2's readings, measured": q_init)."""
     R, M = cfg.region_capacity, scene.num_primitives
     names = list(scene.primitive_names) + ["approach (Eq. 3)"]
     Q = np.asarray(learner.Q)[:, R : R + M + 1]
+    updates = np.asarray(learner.updates)[:, R : R + M + 1]
     d = learner.data
     valid, region, observed = (np.asarray(a) for a in (d.valid, d.region, d.observed))
     states = []
@@ -213,6 +216,7 @@ def q_table_summary(learner: m2.Learner, cfg: m2.Method2Config, scene) -> dict:
                 "data": int(mine.sum()),
                 "observed_data": seen,
                 "q": [round(float(v), 4) for v in Q[r]],
+                "updates": [int(v) for v in updates[r]],
                 "best": names[int(np.argmax(q))],
                 "best_q": float(q.max()),
                 "spread": float(q.max() - q.min()),
@@ -234,12 +238,25 @@ def main(argv=None) -> dict:
     started = time.perf_counter()
     scene, params, cfg, trainer = setup(args)
     t0 = time.perf_counter()
-    learner, metrics, _ = train_with_progress(
-        trainer, jax.random.PRNGKey(args.seed), args.trials, args.chunk, "method 2"
+    ckpt = Checkpoints(scene, params, cfg, args.checkpoint_every, args.val_trials, args.seed)
+    final, metrics, _ = train_with_progress(
+        trainer,
+        jax.random.PRNGKey(args.seed),
+        args.trials,
+        args.chunk,
+        "method 2",
+        checkpoints=ckpt,
     )
     train_wall = time.perf_counter() - t0
     capacity = m2.check_capacity(cfg, metrics)
+    keep = args.keep if ckpt.best is not None else "final"
+    learner = ckpt.best if keep == "best" else final
     ev = evaluate_policy(scene, params, learner, cfg, args.eval_trials, args.seed + 1)
+    ev_final = (
+        ev
+        if learner is final
+        else evaluate_policy(scene, params, final, cfg, args.eval_trials, args.seed + 1)
+    )
     ev_x = evaluate_policy(
         scene, params, learner, cfg, args.explore_eval_trials, args.seed + 1, cfg.explore
     )
@@ -271,6 +288,12 @@ def main(argv=None) -> dict:
             "success_rate": ev["success_rate"],
             "success_ci95": ev["success_ci95"],
             "eval": ev,
+            "scored_policy": keep,
+            "scored_after_trials": ckpt.best_trial if keep == "best" else args.trials,
+            "scored_num_states": int(learner.num_regions),
+            "scored_num_observed_states": int(np.sum(np.asarray(learner.target_ok))),
+            "eval_final": ev_final,
+            "checkpoints": ckpt.summary(),
             "success_rate_with_exploration": ev_x and ev_x["success_rate"],
             "eval_with_exploration": ev_x,
             "goal_views_seen": float(learner.goal_count),
@@ -278,6 +301,7 @@ def main(argv=None) -> dict:
             "capacity": capacity,
             "timeout_diagnosis": diag,
             "q_table": q_table_summary(learner, cfg, scene),
+            "q_table_final": q_table_summary(final, cfg, scene),
             "fov_deg": args.fov,
             "scene": args.scene,
             "seed": args.seed,
@@ -297,7 +321,8 @@ def main(argv=None) -> dict:
         f"{payload['learning_successes']} goals while "
         f"learning, {payload['final_num_states']} states ({payload['final_num_observed_states']} with ball "
         f"and goal in view), {payload['num_data']} data, {payload['search_ticks']} ticks; greedy policy "
-        f"success {ev['success_rate']:.3f} over {ev['trials']} trials"
+        f"({keep}, after {payload['scored_after_trials']} trials) success {ev['success_rate']:.3f} "
+        f"over {ev['trials']} trials (final: {ev_final['success_rate']:.3f})"
         + (
             f" ({ev_x['success_rate']:.3f} over {ev_x['trials']} with the learner's {cfg.explore:.0%} random "
             "actions)"

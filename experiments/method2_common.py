@@ -29,9 +29,17 @@ from sensorseg_jax.scenes.memory import with_memory
 from sensorseg_jax.sensing.memory import KINDS, MemoryConfig
 
 FOV_DEG = 65.0  # the method 2 section: "its narrow angle of view (65 deg)"
+KEEP_RULES = ("best", "final")  # which learner is scored (--keep)
+VALIDATION_SEED_OFFSET = 1_000_003  # validation starts: seed + this, as Table 1's baseline
 
 # Under --smoke, each of these budget flags an experiment has is capped at (smoke_overrides).
-SMOKE_CAPS = {"trials": 30, "eval_trials": 100, "explore_eval_trials": 50, "diag_trials": 20}
+SMOKE_CAPS = {
+    "trials": 30,
+    "eval_trials": 100,
+    "explore_eval_trials": 50,
+    "diag_trials": 20,
+    "val_trials": 50,
+}
 
 
 def add_common_args(
@@ -72,6 +80,27 @@ def add_common_args(
         type=nonneg_int,
         default=500,
         help="greedy trials traced tick by tick for the time-out diagnosis (0: skip)",
+    )
+    parser.add_argument(
+        "--checkpoint-every",
+        type=nonneg_int,
+        default=110,
+        help="score the greedy policy on held-out validation starts every this many trials "
+        "and after the last (best a multiple of --chunk; 0: no checkpoints, --keep final)",
+    )
+    parser.add_argument(
+        "--val-trials",
+        type=positive_int,
+        default=500,
+        help="validation starts per checkpoint (drawn from seed + 1000003, never the evaluation's)",
+    )
+    parser.add_argument(
+        "--keep",
+        default="best",
+        choices=KEEP_RULES,
+        help="the policy that is scored: the checkpoint of best validation success ('best', "
+        "as Table 1's baseline keeps its Q-table) or the learner after the last trial ('final'); "
+        "both are evaluated and reported",
     )
     return parser
 
@@ -278,26 +307,74 @@ def setup(args, overrides=(), world=None, params_after=None, change_trial=None):
     return scene, params, cfg, trainer
 
 
+class Checkpoints:
+    """The greedy policy scored on held-out validation starts every `every` trials while the
+    learner learns (`train_with_progress(..., checkpoints=...)`); `best` is the learner of the
+    highest validation success (the earliest among equals), as Table 1's baseline keeps its
+    Q-table (`QConfig.keep="best"`). The evaluation starts are never used to choose."""
+
+    def __init__(self, scene, params, cfg: m2.Method2Config, every: int, trials: int, seed: int):
+        self.scene, self.params, self.cfg, self.every = scene, params, cfg, int(every)
+        self.starts = make_starts(scene, params, trials, seed + VALIDATION_SEED_OFFSET)
+        self.log: list[dict] = []
+        self.best, self.best_rate, self.best_trial = None, -1.0, None
+
+    def due(self, trials_done: int, num_trials: int) -> bool:
+        return self.every > 0 and (trials_done % self.every == 0 or trials_done == num_trials)
+
+    def offer(self, trials_done: int, learner) -> float:
+        policy = m2.Method2Policy.from_learner(learner, self.scene, self.cfg)
+        rate = evaluate(self.scene, self.params, self.starts, policy)["success_rate"]
+        self.log.append({"trial": trials_done, "val_success_rate": rate})
+        if rate > self.best_rate:
+            self.best, self.best_rate, self.best_trial = learner, rate, trials_done
+        return rate
+
+    def summary(self) -> dict:
+        return {
+            "every_trials": self.every,
+            "val_trials": int(self.starts.t.shape[0]),
+            "val_seed_offset": VALIDATION_SEED_OFFSET,
+            "curve": self.log,
+            "best_trial": self.best_trial,
+            "best_val_success_rate": self.best_rate,
+        }
+
+
 def train_with_progress(
-    trainer: m2.Trainer, key, num_trials: int, chunk: int, desc: str, snapshot_at: int | None = None
+    trainer: m2.Trainer,
+    key,
+    num_trials: int,
+    chunk: int,
+    desc: str,
+    snapshot_at: int | None = None,
+    checkpoints: Checkpoints | None = None,
 ):
     """Run the learner in jitted chunks of trials under a tqdm bar.
 
     Returns (learner, metrics as numpy arrays over all trials, learner after
     `snapshot_at` trials or None). Chunking does not change the run (trial t draws
-    from fold_in(key, t)).
+    from fold_in(key, t)). `checkpoints` is offered the learner every `checkpoints.every`
+    trials and after the last.
     """
     run = jax.jit(trainer.run)
     learner, parts, snapshot = trainer.init(), [], None
-    bounds = list(range(0, num_trials, chunk)) + [num_trials]
-    if snapshot_at is not None and 0 < snapshot_at < num_trials and snapshot_at not in bounds:
-        bounds = sorted(set(bounds) | {snapshot_at})
+    bounds = set(range(0, num_trials, chunk)) | {num_trials}
+    if snapshot_at is not None and 0 < snapshot_at < num_trials:
+        bounds.add(snapshot_at)
+    if checkpoints is not None and checkpoints.every > 0:
+        bounds |= set(range(checkpoints.every, num_trials, checkpoints.every))
+    bounds = sorted(bounds)
     with tqdm(total=num_trials, desc=desc, unit="trial") as bar:
         for lo, hi in zip(bounds[:-1], bounds[1:]):
             learner, metrics = run(learner, key, jnp.arange(lo, hi))
             parts.append(jax.tree.map(np.asarray, metrics))
             if hi == snapshot_at:
                 snapshot = learner
+            if checkpoints is not None and checkpoints.due(hi, num_trials):
+                bar.set_description(f"{desc} (validating)")
+                checkpoints.offer(hi, learner)
+                bar.set_description(desc)
             bar.update(hi - lo)
             bar.set_postfix(
                 states=int(parts[-1].num_states[-1]),

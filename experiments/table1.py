@@ -381,10 +381,12 @@ def run_rows(
     workers: int = 1,
     memory: str = "lost_side",
     paper_table: bool = True,
+    methods: tuple[str, ...] = METHODS,
 ):
     """Run (or reload) every row; each finished row is written at once. With a `memory` kind
     other than lost_side, the MEMORY_METHODS rows run again under it (the memory table);
-    `paper_table=False` runs the memory table alone.
+    `paper_table=False` runs the memory table alone; `methods` are the rows of the paper's table
+    (PAPER_METHODS: the paper's three alone).
     Returns (the paper's table rows, the memory table rows: [] for lost_side).
 
     workers > 1 runs the rows side by side in that many processes, each on its own core with
@@ -393,7 +395,7 @@ def run_rows(
     """
     from tqdm.auto import tqdm
 
-    jobs = [(m, "lost_side") for m in METHODS] if paper_table else []
+    jobs = [(m, "lost_side") for m in methods] if paper_table else []
     if memory != "lost_side":
         jobs += [(m, memory) for m in MEMORY_METHODS]
     n = worker_count(workers, len(jobs))
@@ -529,10 +531,22 @@ def main(argv=None):
         action="store_true",
         help="run the memory table alone (for more seeds: the paper's table is not run)",
     )
+    parser.add_argument(
+        "--paper-only",
+        action="store_true",
+        help="the paper's three rows alone (previous_work, proposed, fixed_length), no memory "
+        "table; written to results/table1_paper unless --out is given",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = parser.parse_args(argv)
     if args.memory_only and args.memory == "lost_side":
         parser.error("--memory-only needs a --memory kind other than lost_side")
+    if args.paper_only and args.memory_only:
+        parser.error("--paper-only and --memory-only exclude each other")
+    if args.paper_only:
+        args.memory = "lost_side"
+        if args.out == parser.get_default("out"):
+            args.out = args.out.parent / "table1_paper"
     started = time.perf_counter()
     cache = enable_compilation_cache()  # SENSORSEG_JAX_CACHE=off disables it
     TM.compile_totals()  # from here on, compile seconds are recorded (results.json `compile_seconds`)
@@ -552,6 +566,7 @@ def main(argv=None):
         args.workers,
         args.memory,
         paper_table=not args.memory_only,
+        methods=PAPER_METHODS if args.paper_only else METHODS,
     )
     args.out.mkdir(parents=True, exist_ok=True)
     if rows:

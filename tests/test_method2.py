@@ -218,6 +218,34 @@ def test_encode_gives_lost_objects_constants_of_opposite_sign():
     np.testing.assert_allclose(zl[2:], x[2:] / scale[2:], rtol=1e-6)
 
 
+def test_lost_vectors_keep_a_memory_scenes_features_and_the_constants_without_memory():
+    """On a memory scene a lost object reads as its memory ("memory") or as the paper's constants;
+    without memory (lost_side) it is always the constants, so the paper's runs stay as they were.
+    Catches: the scene's memory kind ignored (zeros instead of constants without memory), or the
+    memory replaced by constants on a memory scene."""
+    from sensorseg_jax.scenes.memory import with_memory
+    from sensorseg_jax.sensing.memory import MemoryConfig
+
+    plain = make_scene("paper")
+    memory = with_memory(plain, MemoryConfig(kind="last_seen"))
+    cfg = m2.Method2Config()
+    assert m2.lost_constants(cfg, plain) and m2.lost_constants(
+        cfg.replace(lost_vectors="memory"), plain
+    )
+    assert not m2.lost_constants(cfg, memory)
+    assert m2.lost_constants(cfg.replace(lost_vectors="constants"), memory)
+    scale = jnp.asarray(memory.feature_scale)
+    objs = jnp.asarray(m2.feature_objects(memory))
+    x = jnp.array([27.0, 54.0, 48.0, -51.2, 0.5, 12.0, 0.0])  # ball last seen 12 ticks ago
+    obs = Obs(x=x, visible=jnp.array([False, True]), side=jnp.array([-1, 1]))
+    kept = m2.encode(obs, scale, objs, 2.0, m2.lost_constants(cfg, memory))
+    np.testing.assert_allclose(kept, x / scale, rtol=1e-6)
+    const = m2.encode(obs, scale, objs, 2.0, True)
+    np.testing.assert_allclose(const[:2], [-2.0, -2.0])
+    with pytest.raises(ParamError, match="lost_vectors='nosuch'"):
+        cfg.replace(lost_vectors="nosuch").validate()
+
+
 def test_eq3_picks_the_primitive_closest_to_the_desired_gradient():
     R, M, d = 2, 3, 2
     A = jnp.zeros((R, M, d, d))
@@ -272,6 +300,21 @@ def test_same_seed_same_run():
         np.testing.assert_array_equal(a, b)
     assert int(m1.num_data[-1]) > 0
     assert not np.array_equal(L1.data.s, L3.data.s)
+
+
+def test_update_counts_are_the_trials_q_updates():
+    """Learner.updates counts every Q update per state-action, the terminal one included; with no
+    splits (nothing copied between states) they sum to the trials' `num_updates`. Catches: the
+    terminal update not counted, or an update counted at the wrong state-action (then the sum
+    still holds, but the counts of a state never visited would move: checked below)."""
+    cfg, scene, params = _tiny()
+    cfg = cfg.replace(split=cfg.split.replace(var_threshold=1e9, policy_b=False), num_trials=4)
+    trainer = m2.make_trainer(cfg, scene, params)
+    L, met = jax.jit(trainer.train)(jax.random.PRNGKey(3))
+    assert int(np.sum(met.num_updates)) > len(met.success)  # more than the terminal ones
+    assert float(np.sum(L.updates)) == float(np.sum(met.num_updates))
+    assert int(L.num_regions) == 1 and float(np.sum(L.updates[1:])) == 0.0
+    assert np.all(np.isfinite(met.td_error)) and np.all(met.td_error >= 0)
 
 
 def test_settle_ticks_keeps_only_data_whose_primitive_also_made_the_motion():
@@ -367,7 +410,12 @@ def test_experiment_smoke(tmp_path, name, extra):
     for png in res["figures"]:
         assert (out / png).stat().st_size > 1000
     if name == "fig13_incremental":  # the final Q-table, per state: what it can tell apart
-        qt = res["q_table"]
+        curve = res["checkpoints"]["curve"]  # the last trial is always a checkpoint
+        assert curve[-1]["trial"] == n and res["scored_policy"] == "best"
+        rates = [c["val_success_rate"] for c in curve]  # best: the earliest of the highest
+        assert res["scored_after_trials"] == curve[int(np.argmax(rates))]["trial"]
+        assert res["checkpoints"]["best_val_success_rate"] == max(rates)
+        qt = res["q_table_final"]
         assert len(qt["states"]) == res["final_num_states"]
         for st in qt["states"]:
             choosable = (
