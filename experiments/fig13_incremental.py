@@ -232,6 +232,11 @@ def q_table_summary(learner: m2.Learner, cfg: m2.Method2Config, scene) -> dict:
     }
 
 
+def scored_label(keep: str, after_trials: int) -> str:
+    what = "best-validation checkpoint" if keep == "best" else "final"
+    return f"greedy policy scored ({what}, after {after_trials} trials)"
+
+
 def main(argv=None) -> dict:
     parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110)
     args = smoke_overrides(parser.parse_args(argv))
@@ -275,6 +280,8 @@ def main(argv=None) -> dict:
         "trials and states",
         greedy=ev["success_rate"],
         greedy_trials=ev["trials"],
+        greedy_label=scored_label(keep, ckpt.best_trial if keep == "best" else args.trials),
+        checkpoints=ckpt.log,
     )
     slice_info = plot_state_slice(
         out / "fig14.png",

@@ -430,9 +430,13 @@ def plot_learning(
     change_trial: int | None = None,
     greedy: float | None = None,
     greedy_trials: int | None = None,
+    greedy_label: str = "final greedy policy",
+    checkpoints: list[dict] | None = None,
 ) -> None:
     """Fig. 13 / 15: success rate in the last 20 trials while learning (10 % random actions) and
-    the number of states; `greedy`: the final greedy policy's success, drawn at the right end."""
+    the number of states; `greedy`: the scored greedy policy's success (`greedy_label` says
+    which); `checkpoints`: the greedy policy's validation success at each checkpoint
+    (`Checkpoints.log`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -456,8 +460,17 @@ def plot_learning(
             color="tab:green",
             ls=":",
             lw=1.5,
-            label=f"final greedy policy: {greedy:.1%}"
+            label=f"{greedy_label}: {greedy:.1%}"
             + (f" of {greedy_trials} trials" if greedy_trials else ""),
+        )
+    if checkpoints:
+        ax.plot(
+            [c["trial"] for c in checkpoints],
+            [c["val_success_rate"] for c in checkpoints],
+            "o",
+            color="tab:green",
+            ms=4,
+            label="greedy policy at each checkpoint (validation starts)",
         )
     ax.legend(loc="upper left", fontsize=8)
     ax2 = ax.twinx()

@@ -4,7 +4,7 @@
         with phase("construction"): ...
         with phase("evaluation"): ...
     timer.summary()   # {"wall_s", "cpu_s", "compile_s", "run_s", "trace_s", "lower_s", "backend_compile_s",
-                      #  "cache_hits", "phases": {name: {"wall_s", "cpu_s", "compile_s", "run_s"}, ...}}
+                      #  "cache_hits", "compiles", "phases": {name: {"wall_s", "cpu_s", "compile_s", "run_s"}, ...}}
 
 Compile seconds come from JAX's own monitoring events (tracing to a jaxpr, lowering to
 MLIR, XLA compilation or the persistent cache's retrieval), recorded by listeners
@@ -27,7 +27,9 @@ _EVENTS = {
     "/jax/core/compile/backend_compile_duration": "backend_compile_s",
 }
 _CACHE_HIT = "/jax/compilation_cache/cache_retrieval_time_sec"
-_totals = {"trace_s": 0.0, "lower_s": 0.0, "backend_compile_s": 0.0, "cache_hits": 0}
+_BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"
+# compiles: XLA compilations run (a persistent-cache hit loads instead, counted in cache_hits)
+_totals = {"trace_s": 0.0, "lower_s": 0.0, "backend_compile_s": 0.0, "cache_hits": 0, "compiles": 0}
 _lock = threading.Lock()
 _installed = False
 _active: list["PhaseTimer"] = []
@@ -39,6 +41,7 @@ def _listener(event, duration, **_):
     with _lock:
         if key is not None:
             _totals[key] += float(duration)
+            _totals["compiles"] += event == _BACKEND_COMPILE
         elif event == _CACHE_HIT:
             _totals["cache_hits"] += 1
 

@@ -96,8 +96,10 @@ COUNT_CASES = {
         (["--scene", ""], "argument --scene: invalid choice: ''"),
         (["--trials", "abc"], "argument --trials: invalid int value: 'abc'"),
         (["--memory", "nosuch"], "argument --memory: invalid choice: 'nosuch' (choose from"),
+        (["--paper-only", "--memory-only"], "--paper-only and --memory-only exclude each other"),
     ],
     "experiments.fig13_incremental": [
+        (["--keep", "nosuch"], "argument --keep: invalid choice: 'nosuch'"),
         (["--scene", "nosuch"], "invalid choice: 'nosuch'"),
         (["--eval-trials", "0"], "argument --eval-trials: 0 must be an int >= 1"),
         # a ParamError from the config, after parsing: run_cli's one line

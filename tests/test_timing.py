@@ -35,6 +35,19 @@ def test_phase_timer_splits_compile_from_run():
         pass
 
 
+def test_compile_counter_counts_each_program_once():
+    """`compiles` counts XLA compilations: the same program again is none, a new shape is one
+    more (the counter a sweep's one-compile-per-batch claim is checked with). Catches: counting
+    every traced-and-lowered event, or counting cached calls."""
+    f = jax.jit(lambda x: jnp.tanh(x) * 2 + 1)
+    a, b, c = (jax.block_until_ready(jnp.full(n, v)) for n, v in ((5, 1.0), (5, 0.0), (9, 1.0)))
+    with PhaseTimer() as timer:  # the inputs are made outside: eager ops compile too
+        f(a).block_until_ready()
+        f(b).block_until_ready()  # same shape: cached
+        f(c).block_until_ready()  # new shape: one more
+    assert timer.summary()["compiles"] == 2
+
+
 def _flags_in_child(env):
     code = "import os, sensorseg_jax; print(repr(os.environ.get('XLA_FLAGS'))); import jax; jax.numpy.ones(2).sum()"
     env = {
