@@ -245,12 +245,15 @@ def parse_set(cfg: m2.Method2Config, items) -> m2.Method2Config:
 
 def build_config(args, overrides=()) -> m2.Method2Config:
     """The Method2Config of the flags (under --smoke with small capacities), then `overrides`
-    (`parse_set` items)."""
+    (`parse_set` items). Flags a parser lacks (the stand-in has no capacities, fig13 no --eps)
+    keep Method2Config's defaults."""
+    d = m2.Method2Config
     cfg = m2.Method2Config(
         num_trials=args.trials,
+        eps=getattr(args, "eps", d.eps),
         action_set=args.action_set,
-        data_capacity=args.data_capacity,
-        region_capacity=args.region_capacity,
+        data_capacity=getattr(args, "data_capacity", d.data_capacity),
+        region_capacity=getattr(args, "region_capacity", d.region_capacity),
         reward_on=args.reward_on,
         failure_value=args.failure_value,
         gamma=args.gamma,
@@ -261,8 +264,8 @@ def build_config(args, overrides=()) -> m2.Method2Config:
     )
     if args.smoke:
         cfg = cfg.replace(
-            data_capacity=min(args.data_capacity, 512),
-            region_capacity=min(args.region_capacity, 16),
+            data_capacity=min(cfg.data_capacity, 512),
+            region_capacity=min(cfg.region_capacity, 16),
             max_splits=4,
         )
     cfg = cfg.validate()

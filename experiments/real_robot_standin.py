@@ -34,6 +34,7 @@ from experiments.common import base_parser, finish, positive_float, positive_int
 from experiments.fig13_incremental import abbreviation, ball_goal_plane, plot_state_slice
 from experiments.method2_common import (
     add_method2_args,
+    build_config,
     evaluate_policy,
     memory_scene,
     per_trial_payload,
@@ -105,24 +106,6 @@ def parse(argv=None):
             min(args.eval_trials, 50),
         )
     return args
-
-
-def method2_config(args) -> m2.Method2Config:
-    cfg = m2.Method2Config(
-        num_trials=args.trials,
-        eps=args.eps,
-        action_set=args.action_set,
-        reward_on=args.reward_on,
-        failure_value=args.failure_value,
-        gamma=args.gamma,
-        max_action_ticks=args.max_action_ticks,
-        outcome_label=args.outcome_label,
-        tie_break=args.tie_break,
-        q_init=args.q_init,
-    )
-    if args.smoke:
-        cfg = cfg.replace(data_capacity=512, region_capacity=16, max_splits=4)
-    return cfg.validate()
 
 
 def run_method2(scene, params, cfg: m2.Method2Config, args, out: Path) -> dict:
@@ -236,7 +219,7 @@ def main(argv=None) -> dict:
         if args.method1_fov == args.fov
         else scene_with_fov(args.scene, args.method1_fov, standin=True)
     )
-    cfg2 = method2_config(args)
+    cfg2 = build_config(args)
     cfg1 = M.Method1Config(action_ticks=args.action_ticks)
     common = {"scene": args.scene, "seed": args.seed, "eval_trials": args.eval_trials}
     # --memory is method 2's (method 1 keeps the paper's lost side); the paper's memory leaves
