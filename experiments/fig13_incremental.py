@@ -21,6 +21,7 @@ import numpy as np
 from experiments.common import base_parser, finish, run_cli
 from experiments.method2_common import (
     Checkpoints,
+    add_checkpoint_args,
     add_common_args,
     evaluate_policy,
     per_trial_payload,
@@ -239,6 +240,7 @@ def scored_label(keep: str, after_trials: int) -> str:
 
 def main(argv=None) -> dict:
     parser = add_common_args(base_parser(NAME, __doc__.splitlines()[0]), trials=1110)
+    add_checkpoint_args(parser)
     args = smoke_overrides(parser.parse_args(argv))
     started = time.perf_counter()
     scene, params, cfg, trainer = setup(args)

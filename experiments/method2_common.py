@@ -81,6 +81,11 @@ def add_common_args(
         default=500,
         help="greedy trials traced tick by tick for the time-out diagnosis (0: skip)",
     )
+    return parser
+
+
+def add_checkpoint_args(parser):
+    """The flags of the scored policy's choice (`Checkpoints`): fig13's."""
     parser.add_argument(
         "--checkpoint-every",
         type=nonneg_int,
