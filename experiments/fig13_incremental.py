@@ -257,6 +257,7 @@ def main(argv=None) -> dict:
     train_wall = time.perf_counter() - t0
     capacity = m2.check_capacity(cfg, metrics)
     keep = args.keep if ckpt.best is not None else "final"
+    scored_after = ckpt.best_trial if keep == "best" else args.trials
     learner = ckpt.best if keep == "best" else final
     ev = evaluate_policy(scene, params, learner, cfg, args.eval_trials, args.seed + 1)
     ev_final = (
@@ -282,7 +283,7 @@ def main(argv=None) -> dict:
         "trials and states",
         greedy=ev["success_rate"],
         greedy_trials=ev["trials"],
-        greedy_label=scored_label(keep, ckpt.best_trial if keep == "best" else args.trials),
+        greedy_label=scored_label(keep, scored_after),
         checkpoints=ckpt.log,
     )
     slice_info = plot_state_slice(
@@ -298,7 +299,7 @@ def main(argv=None) -> dict:
             "success_ci95": ev["success_ci95"],
             "eval": ev,
             "scored_policy": keep,
-            "scored_after_trials": ckpt.best_trial if keep == "best" else args.trials,
+            "scored_after_trials": scored_after,
             "scored_num_states": int(learner.num_regions),
             "scored_num_observed_states": int(np.sum(np.asarray(learner.target_ok))),
             "eval_final": ev_final,

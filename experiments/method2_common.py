@@ -25,7 +25,7 @@ from sensorseg_jax.learning.evaluation import evaluate, make_starts
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.params import ParamError
 from sensorseg_jax.scenes import scene_names, scene_with_fov
-from sensorseg_jax.scenes.memory import with_memory
+from sensorseg_jax.scenes.memory import memory_key, with_memory
 from sensorseg_jax.sensing.memory import KINDS, MemoryConfig
 
 FOV_DEG = 65.0  # the method 2 section: "its narrow angle of view (65 deg)"
@@ -285,12 +285,6 @@ def smoke_overrides(args, **caps):
             if hasattr(args, name):
                 setattr(args, name, min(getattr(args, name), cap))
     return args
-
-
-def memory_key(seed: int):
-    """The key of the memory's own experience (the odometry fit). The same as Table 1's
-    (`experiments.table1.memory_key`), not imported from there: table1 imports matplotlib."""
-    return jax.random.fold_in(jax.random.PRNGKey(seed), 0x3E3)
 
 
 def memory_scene(args, scene, params):

@@ -46,7 +46,7 @@ from sensorseg_jax.params import ParamError, widened
 from sensorseg_jax.plotting.states import table1_figure
 from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene, scene_names
-from sensorseg_jax.scenes.memory import with_memory
+from sensorseg_jax.scenes.memory import memory_key, with_memory
 from sensorseg_jax.sensing import memory as MEM
 from sensorseg_jax.sensing.camera import seen_through
 
@@ -81,11 +81,6 @@ LONGEST_FIRST = ("previous_work", "fixed_length_plus", "proposed_plus", "fixed_l
 # paper's table. `--memory KIND` picks the kind; lost_side gives the paper's table alone.
 MEMORY_METHODS = ("previous_work", "proposed", "fixed_length", "proposed_plus")
 DEFAULT_MEMORY = "odometry"
-
-
-def memory_key(seed: int):
-    """The key of the memory's own experience (the odometry fit): one per seed, every row alike."""
-    return jax.random.fold_in(jax.random.PRNGKey(seed), 0x3E3)
 
 
 def with_row_memory(scene, params, kind: str, seed: int):
@@ -205,7 +200,7 @@ def with_epsilon(scene, policy, epsilon: float):
 
 def run_previous_work(scene, params, cfg: Table1Config, key, starts, val_starts, progress):
     th = G.GridThresholds.thirds()
-    bins = getattr(scene, "kind", "lost_side") != "lost_side"  # memory: the designer's bins of it
+    bins = scene.memory_kind != "lost_side"  # memory: the designer's bins of it
     num_states = G.NUM_MEMORY_STATES if bins else G.NUM_STATES
     policy_of = lambda q: with_epsilon(  # noqa: E731
         scene, G.GridQPolicy(thresholds=th, q=q, memory_bins=bins), cfg.eval_epsilon

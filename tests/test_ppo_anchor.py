@@ -166,7 +166,7 @@ def test_the_ppo_observation_carries_the_memory():
     cfg = ppo_anchor.PPOConfig.smoke()
     cfg = cfg.__class__(**{**cfg.__dict__, "memory": "last_seen", "progress_reward": 1.0})
     env, scene, params, encode = ppo_anchor.make_env("paper", cfg, seed=0)
-    assert env.observation_size == 7 + 4 and scene.kind == "last_seen"
+    assert env.observation_size == 7 + 4 and scene.memory_kind == "last_seen"
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     after = jax.jit(env.step)(state, jnp.zeros(8))
     assert after.obs.shape == (11,) and np.isfinite(float(after.reward))

@@ -40,9 +40,8 @@ class MemoryScene(Scene):
     """`inner` with `config.kind` memory (see the module docstring)."""
 
     def __init__(self, inner: Scene, config: MEM.MemoryConfig, model: MEM.OdometryModel | None):
-        self.inner, self.config, self.kind, self.model = inner, config, config.kind, model
-        self.memory_kind = self.kind
-        if self.kind == "odometry" and model is None:
+        self.inner, self.config, self.memory_kind, self.model = inner, config, config.kind, model
+        if self.memory_kind == "odometry" and model is None:
             raise ParamError("memory kind 'odometry' needs a fitted model (with_memory fits one)")
         self.name = inner.name
         self.primitive_names = tuple(inner.primitive_names)
@@ -51,16 +50,16 @@ class MemoryScene(Scene):
             inner.num_objects, inner.obs_dim, getattr(inner, "feature_objects", None), inner.name
         )
         names = OBJECT_NAMES if inner.num_objects == 2 else tuple(map(str, range(self.num_objects)))
-        extra = MEM.extra_feature_names(self.kind, names[: self.num_objects])
+        extra = MEM.extra_feature_names(self.memory_kind, names[: self.num_objects])
         k = self.num_objects
         extra_objects = {
             "last_seen": list(range(k)),
             "efference": list(range(k)) + [o for o in range(k) for _ in range(2)],
-        }.get(self.kind, [])
+        }.get(self.memory_kind, [])
         extra_ranges = {
             "last_seen": [AGE_RANGE] * k,
             "efference": [AGE_RANGE] * k + [COMMAND_RANGE] * 2 * k,
-        }.get(self.kind, [])
+        }.get(self.memory_kind, [])
         self.feature_names = tuple(inner.feature_names) + extra
         self.feature_ranges = tuple(inner.feature_ranges) + tuple(extra_ranges)
         self.feature_objects = np.concatenate(
@@ -82,16 +81,16 @@ class MemoryScene(Scene):
         mem = MEM.init_memory(s.obs)
         return SceneState(
             world=MemoryWorld(inner=s.world, camera=s.obs, memory=mem),
-            obs=MEM.sensed(self.kind, s.obs, mem, self.config.remembered_is_seen),
+            obs=MEM.sensed(self.memory_kind, s.obs, mem, self.config.remembered_is_seen),
             event=s.event,
             t=s.t,
         )
 
     def _carried(self, state: SceneState, new: SceneState, primitive, params):
         mem = state.world.memory
-        if self.kind == "odometry":
+        if self.memory_kind == "odometry":
             return self.model.predict(mem.x, primitive)
-        if self.kind == "dead_reckoned":
+        if self.memory_kind == "dead_reckoned":
             seen = true_view(self.inner, new.world, params)
             per_feature = seen.visible[self.camera_objects]
             return jnp.clip(jnp.where(per_feature, seen.x, mem.x), *self.bounds)
@@ -112,7 +111,7 @@ class MemoryScene(Scene):
         mem = MEM.step_memory(w.memory, new.obs, command, self.camera_objects, carried)
         out = SceneState(
             world=MemoryWorld(inner=new.world, camera=new.obs, memory=mem),
-            obs=MEM.sensed(self.kind, new.obs, mem, self.config.remembered_is_seen),
+            obs=MEM.sensed(self.memory_kind, new.obs, mem, self.config.remembered_is_seen),
             event=new.event,
             t=new.t,
         )
@@ -193,6 +192,12 @@ def fit_odometry(scene: Scene, params, config: MEM.MemoryConfig, key) -> MEM.Odo
     )
 
 
+def memory_key(seed: int):
+    """The key of the memory's own experience (the odometry fit) for a run of `seed`: every
+    row and experiment of that seed fits the same model."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), 0x3E3)
+
+
 def with_memory(scene: Scene, config: MEM.MemoryConfig, params=None, key=None) -> Scene:
     """`scene` with `config.kind` memory; `lost_side` gives `scene` itself. `odometry` fits its
     model on `params` (the scene's default when None) from `key`."""
@@ -208,4 +213,4 @@ def with_memory(scene: Scene, config: MEM.MemoryConfig, params=None, key=None) -
     return MemoryScene(scene, config, model)
 
 
-__all__ = ["MemoryScene", "MemoryWorld", "fit_odometry", "true_view", "with_memory"]
+__all__ = ["MemoryScene", "MemoryWorld", "fit_odometry", "memory_key", "true_view", "with_memory"]
