@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sensorseg_jax.pytree import is_concrete, pytree_dataclass, static
+from sensorseg_jax.pytree import derived, is_concrete, pytree_dataclass, static
 
 PRIMITIVE_SETS = ("pws8", "pws9")
 
@@ -87,6 +87,9 @@ class SoccerParams:
     # the ball bounces off them elastically, the robot's centre is held inside, and a trial
     # ends only by a goal or a time-out.
     walls: bool = static(False)
+    # The constants the step and the camera derive from these params, folded once on the host
+    # (`prepare_soccer`) so that traced params give what Python-float params give, bit for bit.
+    derived: "SoccerConstants | None" = derived()
 
     @property
     def wheel_base(self):
@@ -153,6 +156,154 @@ class SoccerParams:
 
 
 @pytree_dataclass
+class ViewConstants:
+    """What the camera model derives from the params alone (`sensing.camera`)."""
+
+    focal: float  # px
+    half_width: float  # px, half the image
+    half_height: float
+    tan_half: float  # tan of the horizontal half-angle
+    near: float  # m
+    ball_radius: float  # m
+    ball_v: float  # focal * (ball radius - camera height): the ball centre's image v times depth
+    ball_r: float  # focal * ball radius: its image radius times depth
+    goal_top: float  # focal * (goal height - camera height)
+    goal_bottom: float  # focal * (0 - camera height)
+    posts: np.ndarray  # f32[2, 2] goal posts (x, y)
+    goal_centre: np.ndarray  # f32[2]
+
+
+@pytree_dataclass
+class SoccerConstants:
+    """What the paper scene's step, reset and camera derive from `SoccerParams` alone."""
+
+    dt: float  # s per substep
+    lag: float  # wheel-speed lag factor per substep
+    inv_wheel_base: float  # 1 / m: XLA divides by a constant as a product with its float32 inverse
+    # Products as XLA folds (x * a) * b into x * (a * b) for constants a, b:
+    half_dt: float  # 0.5 * dt: (wl + wr) * half_dt = v * dt
+    turn_per_speed: float  # inv_wheel_base * dt: (wr - wl) * turn_per_speed = omega * dt
+    half_turn_per_speed: float  # (inv_wheel_base * 0.5) * dt
+    ball_decay_step: float  # ball speed factor per substep
+    half_field: float
+    half_goal: float  # half the goal width
+    half_length: float  # half the robot's length / width
+    half_width: float
+    ball_radius: float
+    push: float  # 1 + restitution
+    wall_limit: float  # the ball centre's reach inside walls
+    wall_room: float  # the robot centre's reach inside walls
+    robot_room: float  # start box half-widths
+    ball_room: float
+    clearance: float  # a start's ball-robot gap
+    view: ViewConstants
+    wide_view: ViewConstants | None = None  # the camera widened to 179 deg (`dead_reckoned`)
+
+
+def view_constants(params: "SoccerParams", camera: CameraParams | None = None) -> ViewConstants:
+    """The camera's constants for `params` (through `camera` when given), computed as the
+    projection always has: Python arithmetic on Python floats, XLA's fold for the focal length."""
+    import jax.numpy as jnp
+
+    cam = params.camera if camera is None else camera
+    f = cam.focal_px
+    radius = 0.5 * params.ball_diameter
+    half_w, half_h = 0.5 * cam.image_width, 0.5 * cam.image_height
+    y_line = 0.5 * params.field_size
+    return ViewConstants(
+        focal=f,
+        half_width=half_w,
+        half_height=half_h,
+        tan_half=half_w / f,
+        near=cam.near,
+        ball_radius=radius,
+        ball_v=f * (radius - cam.height),
+        ball_r=f * radius,
+        goal_top=f * (params.goal_height - cam.height),
+        goal_bottom=f * (0.0 - cam.height),
+        posts=jnp.array([[-0.5, 0.0], [0.5, 0.0]]) * params.goal_width
+        + jnp.array([0.0, 1.0]) * y_line,
+        goal_centre=jnp.array([0.0, y_line]),
+    )
+
+
+def derive_soccer(params: "SoccerParams", wide_view: bool = False) -> SoccerConstants:
+    """Every constant the paper scene derives from `params` (`soccer_constants`)."""
+    import jax.numpy as jnp
+
+    dt = params.tick / params.substeps
+    f32_dt = jnp.float32(dt)
+    inv_wheel_base = jnp.float32(1.0) / jnp.float32(params.wheel_base)
+    half = 0.5 * params.field_size
+    wide = None
+    if wide_view:
+        wide = view_constants(
+            params, widened(getattr(params, "observed_camera", params.camera), 179.0)
+        )
+    return SoccerConstants(
+        dt=dt,
+        lag=jnp.exp(-dt / params.motor_lag),
+        inv_wheel_base=inv_wheel_base,
+        half_dt=jnp.float32(0.5) * f32_dt,
+        turn_per_speed=inv_wheel_base * f32_dt,
+        half_turn_per_speed=(inv_wheel_base * jnp.float32(0.5)) * f32_dt,
+        ball_decay_step=params.ball_decay ** (dt / params.ball_decay_period),
+        half_field=half,
+        half_goal=0.5 * params.goal_width,
+        half_length=0.5 * params.robot_length,
+        half_width=0.5 * params.robot_width,
+        ball_radius=0.5 * params.ball_diameter,
+        push=1.0 + params.ball_restitution,
+        wall_limit=half - 0.5 * params.ball_diameter,
+        wall_room=half - 0.5 * params.robot_width,
+        robot_room=half - params.start_margin - 0.5 * params.robot_length,
+        ball_room=half - params.start_margin,
+        clearance=0.5 * params.ball_diameter + 0.01,
+        view=view_constants(params),
+        wide_view=wide,
+    )
+
+
+def soccer_constants(params: "SoccerParams") -> SoccerConstants:
+    """The prepared constants (`prepare_soccer`), or derived here from the params as given."""
+    return params.derived if params.derived is not None else derive_soccer(params)
+
+
+_PREPARED: dict = {}
+
+
+def prepare_soccer(params: "SoccerParams") -> "SoccerParams":
+    """`params` with its constants folded on the host (`derived`), from concrete values.
+
+    A jitted function that takes these params as a traced argument computes exactly what it
+    computes with the same params closed over as Python floats: the constants are the same
+    float32 numbers either way. Idempotent; cached per params value.
+    """
+    import jax
+
+    leaves = jax.tree.leaves(params)
+    if params.derived is not None or not all(map(is_concrete, leaves)):
+        return params  # prepared already, or traced: derived where used
+    if any(np.ndim(x) for x in leaves):
+        raise ParamError(
+            "prepare_soccer takes one params point (scalar leaves): prepare each point, then stack"
+        )
+    try:
+        hash(params)
+        cached = _PREPARED.get(params)
+    except TypeError:
+        cached = None
+    if cached is None:
+        cached = jax.device_get(jax.jit(lambda: derive_soccer(params, wide_view=True))())
+        cached = jax.tree.map(lambda a: np.asarray(a, np.float32), cached)
+        try:
+            _PREPARED[params] = cached
+        except TypeError:
+            pass
+    return params.replace(derived=cached)
+
+
+@pytree_dataclass
 class GridParams:
     """Simulation I: a size x size world, goal circle at the centre, 4 unit moves."""
 
@@ -191,6 +342,12 @@ def _check(name, value, ok, why):
 
 __all__ = [
     "CameraParams",
+    "SoccerConstants",
+    "ViewConstants",
+    "derive_soccer",
+    "prepare_soccer",
+    "soccer_constants",
+    "view_constants",
     "widened",
     "SoccerParams",
     "GridParams",

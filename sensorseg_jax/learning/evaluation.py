@@ -52,7 +52,7 @@ def make_starts(scene: Scene, params, num_trials: int, seed: int) -> SceneState:
     """The evaluation starts: `num_trials` paper-style starts from `seed`."""
     num_trials = check_batch_size("num_trials", num_trials)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 0x5EED)
-    return _jitted(_make_starts_fn, scene, params, num_trials)(key)
+    return _jitted(_make_starts_fn, scene, params, num_trials)(scene.prepare(params), key)
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -76,12 +76,12 @@ def policy_input(policy, state: SceneState):
     return state if getattr(policy, "sees_state", False) else state.obs
 
 
-def _make_starts_fn(scene: Scene, params, num_trials: int):
-    return lambda k: scene.reset_batch(k, params, num_trials)
+def _make_starts_fn(scene: Scene, num_trials: int):
+    return lambda params, k: scene.reset_batch(k, params, num_trials)
 
 
-def _run_trials_fn(scene: Scene, params, record: bool):
-    def run(starts, policy, key):
+def _run_trials_fn(scene: Scene, record: bool):
+    def run(params, starts, policy, key):
         carry0 = jax.vmap(policy.init)(policy_input(policy, starts))
         n = starts.t.shape[0]
         recent0 = jnp.zeros((n, RECENT_WINDOW) if record else (n, 0), jnp.int8)
@@ -113,18 +113,15 @@ _JITTED: dict = {}
 
 
 def _jitted(make, scene: Scene, params, *static):
-    """One jitted function per (scene, params, ...): a repeated evaluation (Q-learning's
-    validations, every row's trials) reuses it instead of tracing and lowering it again.
-    Params that cannot be hashed (arrays in them) get a fresh one each time."""
-    try:
-        key = (make, id(scene), params, static)
-        hash(key)
-    except TypeError:
-        return jax.jit(make(scene, params, *static))
+    """One jitted `make(scene, *static)(params, ...)` per (scene, params structure, ...): the
+    params are a traced argument (`scene.prepare`d), so a repeated evaluation (Q-learning's
+    validations, every row's trials) and every other value of the world's params reuse one
+    compilation instead of tracing and lowering it again."""
+    key = (make, id(scene), jax.tree.structure(params), static)
     if key not in _JITTED or _JITTED[key][0] is not scene:
         if len(_JITTED) >= 64:
             _JITTED.clear()
-        _JITTED[key] = (scene, jax.jit(make(scene, params, *static)))
+        _JITTED[key] = (scene, jax.jit(make(scene, *static)))
     return _JITTED[key][1]
 
 
@@ -138,7 +135,7 @@ def run_trials(
     side output only: the final states are the same either way.
     """
     return _jitted(_run_trials_fn, scene, params, bool(record))(
-        starts, policy, jax.random.PRNGKey(seed)
+        scene.prepare(params), starts, policy, jax.random.PRNGKey(seed)
     )
 
 

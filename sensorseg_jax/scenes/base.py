@@ -66,6 +66,12 @@ class Scene:
     def default_params(self):
         raise NotImplementedError
 
+    def prepare(self, params):
+        """`params` ready to be passed traced into a jitted function: what the scene derives
+        from them alone, computed once on the host, so that the traced call gives what the
+        same params closed over as Python floats give, bit for bit (`params.prepare_soccer`)."""
+        return params
+
     def reset(self, key, params, observed: bool = True) -> SceneState:
         raise NotImplementedError
 

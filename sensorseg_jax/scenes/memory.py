@@ -76,6 +76,9 @@ class MemoryScene(Scene):
     def default_params(self):
         return self.inner.default_params()
 
+    def prepare(self, params):
+        return self.inner.prepare(params)
+
     # --- the wrapper ----------------------------------------------------------------
     def _wrap(self, s: SceneState) -> SceneState:
         mem = MEM.init_memory(s.obs)
@@ -134,6 +137,11 @@ def true_view(scene, world, params):
     poses = scene.poses(world) if hasattr(scene, "poses") else world
     if not all(hasattr(poses, f) for f in ("robot_xy", "theta", "ball_xy")):
         raise ParamError(f"scene {scene.name!r} has no robot and ball poses for dead_reckoned")
+    derived = getattr(params, "derived", None)
+    if derived is not None and derived.wide_view is not None:
+        return project_scene(
+            poses.robot_xy, poses.theta, poses.ball_xy, params, view=derived.wide_view
+        )
     camera = getattr(params, "observed_camera", params.camera)
     wide = params.replace(camera=widened(camera, 179.0))
     return project_scene(poses.robot_xy, poses.theta, poses.ball_xy, wide)

@@ -16,7 +16,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from sensorseg_jax.params import ParamError, SoccerParams
+from sensorseg_jax.params import ParamError, SoccerParams, prepare_soccer, soccer_constants
 from sensorseg_jax.pytree import pytree_dataclass
 from sensorseg_jax.scenes.base import (
     BALL_OUT,
@@ -92,9 +92,10 @@ def wheel_commands(primitive_set: str):
 
 def ball_robot_gap(robot_xy, theta, ball_xy, params):
     """Distance from the ball centre to the robot's rectangle (negative inside)."""
+    k = soccer_constants(params)
     lx, ly = _to_body(robot_xy, theta, ball_xy)
-    ox = jnp.abs(lx) - 0.5 * params.robot_length
-    oy = jnp.abs(ly) - 0.5 * params.robot_width
+    ox = jnp.abs(lx) - k.half_length
+    oy = jnp.abs(ly) - k.half_width
     outside = jnp.sqrt(jnp.maximum(ox, 0.0) ** 2 + jnp.maximum(oy, 0.0) ** 2)
     return outside + jnp.minimum(jnp.maximum(ox, oy), 0.0)
 
@@ -113,8 +114,8 @@ def collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params, cos_sin=None):
     [B] vector, which XLA vectorises far better than many [B, 2] arrays.
     `cos_sin` (cos theta, sin theta), when the caller has them, saves the trig.
     """
-    radius = 0.5 * params.ball_diameter
-    hx, hy = 0.5 * params.robot_length, 0.5 * params.robot_width
+    k = soccer_constants(params)
+    radius, hx, hy = k.ball_radius, k.half_length, k.half_width
     c, s = (jnp.cos(theta), jnp.sin(theta)) if cos_sin is None else cos_sin
     lx, ly = _to_body(robot_xy, theta, ball_xy, (c, s))
     cx, cy = jnp.clip(lx, -hx, hx), jnp.clip(ly, -hy, hy)
@@ -136,7 +137,7 @@ def collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params, cos_sin=None):
     approach = (ball_vel[0] - vpx) * nwx + (ball_vel[1] - vpy) * nwy
     touching = inside | (dist < radius)
     hit = touching & (approach < 0)
-    push = (1.0 + params.ball_restitution) * approach
+    push = k.push * approach
     new_vel = jnp.stack(
         [
             jnp.where(hit, ball_vel[0] - push * nwx, ball_vel[0]),
@@ -159,16 +160,16 @@ def hold_inside_walls(robot_xy, ball_xy, ball_vel, params):
     reach); inside the mouth it passes and scores. The robot's centre is held half a
     robot width from the walls: a kinematic stand-in for a robot pressed against one.
     """
-    half = 0.5 * params.field_size
-    lim = half - 0.5 * params.ball_diameter
+    k = soccer_constants(params)
+    lim = k.wall_limit
     x, y = ball_xy[0], ball_xy[1]
     vx, vy = ball_vel[0], ball_vel[1]
     vx = jnp.where(x > lim, -jnp.abs(vx), jnp.where(x < -lim, jnp.abs(vx), vx))
     x = jnp.where(x > lim, 2 * lim - x, jnp.where(x < -lim, -2 * lim - x, x))
-    top = (y > lim) & (jnp.abs(x) >= 0.5 * params.goal_width)
+    top = (y > lim) & (jnp.abs(x) >= k.half_goal)
     vy = jnp.where(top, -jnp.abs(vy), jnp.where(y < -lim, jnp.abs(vy), vy))
     y = jnp.where(top, 2 * lim - y, jnp.where(y < -lim, -2 * lim - y, y))
-    room = half - 0.5 * params.robot_width
+    room = k.wall_room
     return jnp.clip(robot_xy, -room, room), jnp.stack([x, y]), jnp.stack([vx, vy])
 
 
@@ -213,6 +214,9 @@ class PaperScene(Scene):
     def default_params(self) -> SoccerParams:
         return SoccerParams()
 
+    def prepare(self, params: SoccerParams) -> SoccerParams:
+        return prepare_soccer(params)
+
     # --- observation -------------------------------------------------------------
     def view(self, world: SoccerWorld, params):
         return project_scene(world.robot_xy, world.theta, world.ball_xy, params)
@@ -239,9 +243,8 @@ class PaperScene(Scene):
     # --- reset ---------------------------------------------------------------------
     def _draw_world(self, key, params: SoccerParams):
         k_robot, k_theta, k_ball = jax.random.split(key, 3)
-        half = 0.5 * params.field_size
-        robot_room = half - params.start_margin - 0.5 * params.robot_length
-        ball_room = half - params.start_margin
+        k = soccer_constants(params)
+        robot_room, ball_room = k.robot_room, k.ball_room
         return make_world(
             robot_xy=jax.random.uniform(k_robot, (2,), minval=-robot_room, maxval=robot_room),
             theta=jax.random.uniform(k_theta, (), minval=-jnp.pi, maxval=jnp.pi),
@@ -253,7 +256,7 @@ class PaperScene(Scene):
     def _acceptable(self, world, params, observed):
         clear = (
             ball_robot_gap(world.robot_xy, world.theta, world.ball_xy, params)
-            > 0.5 * params.ball_diameter + 0.01
+            > soccer_constants(params).clearance
         )
         if not observed:
             return clear
@@ -292,26 +295,29 @@ class PaperScene(Scene):
     # --- step ----------------------------------------------------------------------
     def _substep(self, world: SoccerWorld, command, params: SoccerParams) -> SoccerWorld:
         """One substep. The heading's (cos, sin) turn by the series, and theta by the same angle."""
-        dt = params.tick / params.substeps
-        lag = jnp.exp(-dt / params.motor_lag)
+        k = soccer_constants(params)
+        dt, lag = k.dt, k.lag
         wl = command[0] + (world.wheels[0] - command[0]) * lag
         wr = command[1] + (world.wheels[1] - command[1]) * lag
+        # Products of constants are taken once (k.*), as XLA folds them when the params are
+        # Python floats: traced params then give the same bits.
         v = 0.5 * (wl + wr)
-        omega = (wr - wl) / params.wheel_base
-        half_turn = 0.5 * omega * dt
+        omega = (wr - wl) * k.inv_wheel_base
+        half_turn = (wr - wl) * k.half_turn_per_speed  # 0.5 * omega * dt
         c_mid, s_mid = rotate_cos_sin((world.cos_theta, world.sin_theta), half_turn)  # mid-substep
+        advance = (wl + wr) * k.half_dt  # v * dt
         robot_xy = jnp.stack(
-            [world.robot_xy[0] + v * dt * c_mid, world.robot_xy[1] + v * dt * s_mid]
+            [world.robot_xy[0] + advance * c_mid, world.robot_xy[1] + advance * s_mid]
         )
         cos_sin = rotate_cos_sin((c_mid, s_mid), half_turn)
-        theta = world.theta + omega * dt
+        theta = world.theta + (wr - wl) * k.turn_per_speed  # omega * dt
         theta = jnp.where(
             theta > jnp.pi,
             theta - 2 * jnp.pi,
             jnp.where(theta < -jnp.pi, theta + 2 * jnp.pi, theta),
         )
         ball_xy = world.ball_xy + world.ball_vel * dt
-        ball_vel = world.ball_vel * params.ball_decay ** (dt / params.ball_decay_period)
+        ball_vel = world.ball_vel * k.ball_decay_step
         ball_xy, ball_vel = collide(robot_xy, theta, v, omega, ball_xy, ball_vel, params, cos_sin)
         if params.walls:
             robot_xy, ball_xy, ball_vel = hold_inside_walls(robot_xy, ball_xy, ball_vel, params)
@@ -326,12 +332,13 @@ class PaperScene(Scene):
         )
 
     def event(self, before: SoccerWorld, after: SoccerWorld, params: SoccerParams):
-        half = 0.5 * params.field_size
+        k = soccer_constants(params)
+        half = k.half_field
         (x0, y0), (x1, y1) = before.ball_xy, after.ball_xy
         crossed_top = y1 > half
         frac = jnp.clip((half - y0) / jnp.where(y1 != y0, y1 - y0, 1.0), 0.0, 1.0)
         x_cross = x0 + frac * (x1 - x0)
-        goal = crossed_top & (jnp.abs(x_cross) < 0.5 * params.goal_width)
+        goal = crossed_top & (jnp.abs(x_cross) < k.half_goal)
         # Per component, not jnp.any over [2]: a reduction over the minor axis of a [B, 2] array
         # is a slow loop on XLA CPU (docs/results.md, Performance).
         ball_out = (jnp.abs(after.ball_xy[0]) > half) | (jnp.abs(after.ball_xy[1]) > half)

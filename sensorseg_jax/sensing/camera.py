@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from sensorseg_jax.params import ViewConstants, soccer_constants
 from sensorseg_jax.pytree import pytree_dataclass
 from sensorseg_jax.sensing.obs import Obs
 
@@ -47,19 +48,14 @@ def to_camera(robot_xy, theta, point_xy, cos_sin=None):
     return lateral, depth
 
 
-def _ball_features(robot_xy, theta, ball_xy, params, cos_sin=None):
-    cam = params.camera
-    f = cam.focal_px
-    radius = 0.5 * params.ball_diameter
+def _ball_features(robot_xy, theta, ball_xy, k: ViewConstants, cos_sin=None):
     lateral, depth = to_camera(robot_xy, theta, ball_xy, cos_sin)
-    safe = jnp.maximum(depth, cam.near)
-    u = f * lateral / safe
-    v = f * (radius - cam.height) / safe
-    r_px = f * radius / safe
+    safe = jnp.maximum(depth, k.near)
+    u = k.focal * lateral / safe
+    v = k.ball_v / safe
+    r_px = k.ball_r / safe
     visible = (
-        (depth > cam.near)
-        & (jnp.abs(u) - r_px < 0.5 * cam.image_width)
-        & (jnp.abs(v) - r_px < 0.5 * cam.image_height)
+        (depth > k.near) & (jnp.abs(u) - r_px < k.half_width) & (jnp.abs(v) - r_px < k.half_height)
     )
     return 2.0 * r_px, u, visible, lateral
 
@@ -81,30 +77,24 @@ def _clip_interval(constraints):
     return lo, hi
 
 
-def _goal_features(robot_xy, theta, params, cos_sin=None):
-    cam = params.camera
-    f = cam.focal_px
-    half_w, half_h = 0.5 * cam.image_width, 0.5 * cam.image_height
-    k = half_w / f  # tan of the horizontal half-angle
-    y_line = 0.5 * params.field_size
-    posts = (
-        jnp.array([[-0.5, 0.0], [0.5, 0.0]]) * params.goal_width + jnp.array([0.0, 1.0]) * y_line
-    )
-    lat, dep = to_camera(robot_xy, theta, posts, cos_sin)
+def _goal_features(robot_xy, theta, k: ViewConstants, cos_sin=None):
+    lat, dep = to_camera(robot_xy, theta, k.posts, cos_sin)
     # Inside the horizontal frustum and in front: k*Z - X >= 0, k*Z + X >= 0, Z - near >= 0.
+    tan_half = k.tan_half
     constraints = [
-        (k * dep[0] - lat[0], k * dep[1] - lat[1]),
-        (k * dep[0] + lat[0], k * dep[1] + lat[1]),
-        (dep[0] - cam.near, dep[1] - cam.near),
+        (tan_half * dep[0] - lat[0], tan_half * dep[1] - lat[1]),
+        (tan_half * dep[0] + lat[0], tan_half * dep[1] + lat[1]),
+        (dep[0] - k.near, dep[1] - k.near),
     ]
     lo, hi = _clip_interval(constraints)
     visible = hi - lo > 1e-6
     t = jnp.stack([lo, hi])
     end_lat = lat[0] + t * (lat[1] - lat[0])
-    end_dep = jnp.maximum(dep[0] + t * (dep[1] - dep[0]), cam.near)
-    u = jnp.clip(f * end_lat / end_dep, -half_w, half_w)
-    top = jnp.clip(f * (params.goal_height - cam.height) / end_dep, -half_h, half_h)
-    bottom = jnp.clip(f * (0.0 - cam.height) / end_dep, -half_h, half_h)
+    end_dep = jnp.maximum(dep[0] + t * (dep[1] - dep[0]), k.near)
+    half_w, half_h = k.half_width, k.half_height
+    u = jnp.clip(k.focal * end_lat / end_dep, -half_w, half_w)
+    top = jnp.clip(k.goal_top / end_dep, -half_h, half_h)
+    bottom = jnp.clip(k.goal_bottom / end_dep, -half_h, half_h)
     height = top - bottom
     left_first = u[0] <= u[1]
     h_left = jnp.where(left_first, height[0], height[1])
@@ -112,17 +102,19 @@ def _goal_features(robot_xy, theta, params, cos_sin=None):
     x3 = 0.5 * (h_left + h_right)
     x4 = 0.5 * (u[0] + u[1])
     x5 = (h_left - h_right) / jnp.where(x3 > 0, x3, 1.0)
-    centre_lat, _ = to_camera(robot_xy, theta, jnp.array([0.0, y_line]), cos_sin)
+    centre_lat, _ = to_camera(robot_xy, theta, k.goal_centre, cos_sin)
     return x3, x4, x5, visible, centre_lat
 
 
-def project_scene(robot_xy, theta, ball_xy, params, cos_sin=None) -> CameraView:
+def project_scene(robot_xy, theta, ball_xy, params, cos_sin=None, view=None) -> CameraView:
     """The five features, visibility and bearing side of ball and goal for one pose.
 
-    `cos_sin`: (cos theta, sin theta) when the caller already has them.
+    `cos_sin`: (cos theta, sin theta) when the caller already has them. `view`: the camera's
+    constants when not those of `params` (`soccer_constants(params).view`).
     """
-    x1, x2, ball_vis, ball_lat = _ball_features(robot_xy, theta, ball_xy, params, cos_sin)
-    x3, x4, x5, goal_vis, goal_lat = _goal_features(robot_xy, theta, params, cos_sin)
+    k = soccer_constants(params).view if view is None else view
+    x1, x2, ball_vis, ball_lat = _ball_features(robot_xy, theta, ball_xy, k, cos_sin)
+    x3, x4, x5, goal_vis, goal_lat = _goal_features(robot_xy, theta, k, cos_sin)
     x = jnp.stack(
         [
             jnp.where(ball_vis, x1, 0.0),
