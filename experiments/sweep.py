@@ -134,8 +134,8 @@ def _scene(name: str, world: T1.WorldReadings = T1.WorldReadings()):
 
 @functools.lru_cache(maxsize=None)
 def _starts(scene_name: str, trials: int, seed: int, world: T1.WorldReadings = T1.WorldReadings()):
-    scene, params = _scene(scene_name, world)
-    return ev.make_starts(scene, params, trials, seed)
+    scene, _ = _scene(scene_name, world)
+    return world.starts(scene, trials, seed)
 
 
 def _key(seed: int, method: str):
@@ -149,14 +149,18 @@ def _eval_summary(event, t) -> dict:
 _BATCHED: dict = {}  # (method, scene, config structure) -> compiled batched function (per process)
 
 
-def _method1_batched(
-    scene_name: str, config: M.Method1Config, world: T1.WorldReadings, eval_epsilon: float
-):
-    key = ("proposed", scene_name, structure(config), world, eval_epsilon)
-    if key not in _BATCHED:
-        scene, params = _scene(scene_name, world)
+def _world(scene_name: str, world: T1.WorldReadings):
+    """A point's world params, prepared to be stacked and passed traced (`Scene.prepare`)."""
+    scene, params = _scene(scene_name, world)
+    return scene.prepare(params)
 
-        def one(cfg, k, starts):
+
+def _method1_batched(scene_name: str, config: M.Method1Config, world_structure, eval_epsilon):
+    key = ("proposed", scene_name, structure(config), world_structure, eval_epsilon)
+    if key not in _BATCHED:
+        scene, _ = _scene(scene_name)
+
+        def one(cfg, params, k, starts):
             res = M.make_build(scene, params, cfg)(k)
             final = ev.run_trials(
                 scene, params, starts, T1.with_epsilon(scene, res.policy, eval_epsilon)
@@ -167,14 +171,13 @@ def _method1_batched(
     return _BATCHED[key]
 
 
-def _method2_batched(scene_name: str, config: m2.Method2Config, world: T1.WorldReadings):
-    key = ("method2", scene_name, structure(config), world)
+def _method2_batched(scene_name: str, config: m2.Method2Config, world_structure):
+    key = ("method2", scene_name, structure(config), world_structure)
     if key not in _BATCHED:
-        scene, params = _scene(scene_name, world)
-        trainer = m2.make_trainer(config, scene, params)
+        scene, _ = _scene(scene_name)
 
-        def one(cfg, k, starts):
-            learner, metrics = trainer.train(k, cfg)
+        def one(cfg, params, k, starts):
+            learner, metrics = m2.make_trainer(config, scene, params).train(k, cfg)
             policy = m2.Method2Policy.from_learner(learner, scene, cfg)
             final = ev.run_trials(scene, params, starts, policy)
             return metrics, learner.goal_count, final.event, final.t
@@ -215,10 +218,12 @@ class Table1Sweep(Experiment):
         return out
 
     def batch_key(self, c: Table1SweepConfig):
+        """Points that differ only in leaves (the method's floats, the world's params) batch."""
+        world = structure(_world(c.scene, c.world))
         if c.method == "proposed" and not c.proposed.explore_envs:
-            return ("proposed", c.scene, c.trials, structure(c.proposed), c.world, c.eval_epsilon)
+            return ("proposed", c.scene, c.trials, structure(c.proposed), world, c.eval_epsilon)
         if c.method == "method2":
-            return ("method2", c.scene, c.trials, structure(c.method2), c.world)
+            return ("method2", c.scene, c.trials, structure(c.method2), world)
         return None
 
     def run_batch(self, configs, seeds):
@@ -226,19 +231,21 @@ class Table1Sweep(Experiment):
         if self.batch_key(c0) is None:
             return [self.run_one(c, s) for c, s in zip(configs, seeds)]
         keys = np.stack([np.asarray(_key(s, c0.method)) for s in seeds])
-        starts = stack([_starts(c0.scene, c0.trials, s, c0.world) for s in seeds])
+        starts = stack([_starts(c.scene, c.trials, s, c.world) for c, s in zip(configs, seeds)])
+        worlds = [_world(c.scene, c.world) for c in configs]
+        params, world = stack(worlds), structure(worlds[0])
         if c0.method == "proposed":
             sub = [c.proposed for c in configs]
-            res, event, t = _method1_batched(c0.scene, sub[0], c0.world, c0.eval_epsilon)(
-                stack(sub), keys, starts
+            res, event, t = _method1_batched(c0.scene, sub[0], world, c0.eval_epsilon)(
+                stack(sub), params, keys, starts
             )
             return [
                 self._method1_metrics(c0.scene, cfg, r, e, tt)
                 for cfg, r, e, tt in zip(sub, unstack(res, len(sub)), event, t)
             ]
         sub = [c.method2 for c in configs]
-        metrics, goals, event, t = _method2_batched(c0.scene, sub[0], c0.world)(
-            stack(sub), keys, starts
+        metrics, goals, event, t = _method2_batched(c0.scene, sub[0], world)(
+            stack(sub), params, keys, starts
         )
         return [
             self._method2_metrics(cfg, mt, g, e, tt)

@@ -42,7 +42,7 @@ from sensorseg_jax.learning.policy import EpsilonPolicy
 from sensorseg_jax.methods import action_search as AS
 from sensorseg_jax.methods import grid as G
 from sensorseg_jax.methods import method1 as M
-from sensorseg_jax.params import ParamError, widened
+from sensorseg_jax.params import CameraParams, ParamError, widened
 from sensorseg_jax.plotting.states import table1_figure
 from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene, scene_names
@@ -95,6 +95,7 @@ class WorldReadings:
     ball_decay_period: float | None = None  # s the ball's speed takes to fall by x0.8
     walls: bool | None = None  # walled field instead of an open one
     trial_ticks: int | None = None  # time limit of a trial
+    fov_deg: float | None = None  # the camera's horizontal angle (deg), its image width kept
     # The wide-view test (issue 22, experiments.wide_view): the robot sees through a camera of
     # this horizontal angle (deg), its focal length kept and the image widened
     # (`params.widened`), while learning and in evaluation. The evaluation starts stay the
@@ -103,6 +104,8 @@ class WorldReadings:
     view_deg: float | None = None
 
     def __post_init__(self):
+        if self.fov_deg is not None:
+            widened(CameraParams(), self.fov_deg)  # a ParamError naming a bad angle
         if self.view_deg is not None:
             v = self.view_deg
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < 180):
@@ -110,9 +113,13 @@ class WorldReadings:
 
     def apply(self, params):
         changes = {
-            k: v for k, v in dataclasses.asdict(self).items() if v is not None and k != "view_deg"
+            k: v
+            for k, v in dataclasses.asdict(self).items()
+            if v is not None and k not in ("view_deg", "fov_deg")
         }
         params = params.replace(**changes) if changes else params
+        if self.fov_deg is not None:
+            params = params.replace(camera=params.camera.replace(fov_deg=float(self.fov_deg)))
         return (
             params
             if self.view_deg is None

@@ -23,7 +23,7 @@ import numpy as np
 
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.pytree import pytree_dataclass, static
-from sensorseg_jax.scenes.base import GOAL, RUNNING, TIMEOUT, Scene, SceneState
+from sensorseg_jax.scenes.base import GOAL, RUNNING, TIMEOUT, Scene, SceneState, jit_over_params
 
 KEEP_RULES = ("best", "last")
 
@@ -227,11 +227,10 @@ def train(
         raise ParamError(f"easy_ticks={config.easy_ticks} needs an easiness(obs) function")
     from tqdm.auto import tqdm
 
-    init, chunk = make_chunk(
-        scene, params, classify, num_states, config, easiness if config.easy_ticks else None
-    )
-    carry = jax.jit(init)(key)
-    chunk = jax.jit(chunk)
+    easy = easiness if config.easy_ticks else None
+    made = lambda p: make_chunk(scene, p, classify, num_states, config, easy)  # noqa: E731
+    carry = jit_over_params(scene, params, lambda p, k: made(p)[0](k))(key)
+    chunk = jit_over_params(scene, params, lambda p, c, share: made(p)[1](c, share))
     ticks_per_chunk = config.num_envs * config.chunk_ticks
     chunks_per_eval = max(1, config.eval_every_ticks // ticks_per_chunk)
     max_chunks = max(1, config.budget_ticks // ticks_per_chunk)

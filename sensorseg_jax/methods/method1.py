@@ -32,7 +32,7 @@ from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.pytree import pytree_dataclass, static
 from sensorseg_jax.rollouts import REACHED, explore, random_rollouts, record_runs, walked_starts
-from sensorseg_jax.scenes.base import GOAL, RUNNING, Scene
+from sensorseg_jax.scenes.base import GOAL, RUNNING, Scene, jit_over_params
 from sensorseg_jax.sensing.obs import Obs, lost_code, num_lost_codes
 
 
@@ -888,17 +888,21 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
     cover_x = (
         coverage_sample(scene, params, config, k_cover)
         if config.start_walk_ticks
-        else jax.jit(lambda k: coverage_sample(scene, params, config, k))(k_cover)
+        else jit_over_params(scene, params, lambda p, k: coverage_sample(scene, p, config, k))(
+            k_cover
+        )
     )
     bs = init_build(scene, config)
     data, explore_ticks = None, 0
     if config.explore_envs:
-        data, explore_ticks = jax.jit(lambda k: collect_transitions(scene, params, config, k))(
-            k_explore
+        data, explore_ticks = jit_over_params(
+            scene, params, lambda p, k: collect_transitions(scene, p, config, k)
+        )(k_explore)
+        stage = jit_over_params(
+            scene, params, lambda p, *a: make_transition_stage(scene, p, config)(*a)
         )
-        stage = jax.jit(make_transition_stage(scene, params, config))
     else:
-        stage = jax.jit(make_stage(scene, params, config))
+        stage = jit_over_params(scene, params, lambda p, *a: make_stage(scene, p, config)(*a))
     bar = tqdm(
         total=config.max_stages,
         desc=f"method 1 ({config.action_ticks}-tick actions)",
@@ -919,9 +923,9 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
         if bool(bs.finished):
             break
     bar.close()
-    lost_out = jax.jit(make_lost_actions(scene, params, config))(
-        E.compact(bs.ells, E.compact_size(bs.ells)), k_lost
-    )
+    lost_out = jit_over_params(
+        scene, params, lambda p, *a: make_lost_actions(scene, p, config)(*a)
+    )(E.compact(bs.ells, E.compact_size(bs.ells)), k_lost)
     return _finish(scene, config, bs, lost_out, explore_ticks)
 
 

@@ -87,6 +87,16 @@ class Scene:
         return jax.vmap(lambda s, a: self.step(s, a, params))(states, primitives)
 
 
+def jit_over_params(scene: Scene, params, fn):
+    """`jax.jit(fn)` called as `call(*args) -> fn(params, *args)`, with the params passed traced
+    (`scene.prepare`d) rather than closed over: every value of the world's params compiles the
+    same program, so a sweep over them compiles once (and the persistent cache serves the next
+    process), with the same bits as the params closed over."""
+    jitted = jax.jit(fn)
+    prepared = scene.prepare(params)
+    return lambda *args: jitted(prepared, *args)
+
+
 def pooled_rejection(draw, accept, key, num: int, proposals: int):
     """`num` iid draws of `draw(key)` conditioned on `accept(sample)`, `proposals` at a time.
 
@@ -130,6 +140,7 @@ __all__ = [
     "TIMEOUT",
     "EVENT_NAMES",
     "freeze_if_done",
+    "jit_over_params",
     "pooled_rejection",
     "timeout_event",
     "static",
