@@ -16,6 +16,9 @@ Rates are env-ticks per wall second of the best call; `ticks_per_cpu_s` divides 
 the CPU time of that call instead (all threads), steadier on a shared machine.
 Terminal envs stay in the batch (frozen, still computed, as in every batched rollout);
 `running_fraction_end` says how many were still running after the scan.
+`world_params` (B = 4096): the step with its params passed traced, as every evaluation,
+build and sweep now passes them, and under each memory kind, in CPU seconds per tick
+against the closed-over step in alternating rounds (`slowdown_vs_closed_cpu`).
 """
 
 from __future__ import annotations
@@ -67,20 +70,50 @@ LIMITS = (
 )
 
 
-def jax_runner(scene, params, starts, prims):
-    """The timed JAX call (compiled ahead of time, warmed up) and what to record beside its rate."""
+def jax_runner(scene, params, starts, prims, traced: bool = False):
+    """The timed JAX call (compiled ahead of time, warmed up) and what to record beside its rate.
 
-    def run(states, prims):
-        final, _ = jax.lax.scan(lambda s, a: (scene.step_batch(s, a, params), None), states, prims)
+    traced: the params are an argument of the compiled call (`scene.prepare`d, as every
+    evaluation, build and sweep passes them) instead of constants closed over."""
+
+    def run(p, states, prims):
+        final, _ = jax.lax.scan(lambda s, a: (scene.step_batch(s, a, p), None), states, prims)
         return final
 
+    args = (scene.prepare(params), starts, prims) if traced else (starts, prims)
+    fn = run if traced else (lambda states, prims: run(params, states, prims))
     t0 = time.perf_counter()
-    compiled = jax.jit(run).lower(starts, prims).compile()
+    compiled = jax.jit(fn).lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    final = jax.block_until_ready(compiled(starts, prims))  # warm-up call
+    final = jax.block_until_ready(compiled(*args))  # warm-up call
     return (
-        lambda: jax.block_until_ready(compiled(starts, prims)),
+        lambda: jax.block_until_ready(compiled(*args)),
         dict(compile_s=compile_s, running_fraction_end=float(jnp.mean(final.event == RUNNING))),
+    )
+
+
+MEMORY_KINDS = ("last_seen", "efference", "odometry", "dead_reckoned")
+WORLD_B = 4096  # the batch the traced-params and memory runs are timed at
+
+
+def world_runs(scene, params, starts, prims, repeats, seed):
+    """At one batch: the paper step with its params closed over, passed traced, and under each
+    memory kind (traced); CPU-second rates in alternating rounds, ratios against the closed step."""
+    from sensorseg_jax.scenes.memory import memory_key, with_memory
+    from sensorseg_jax.sensing.memory import MemoryConfig
+
+    runners = {"closed": jax_runner(scene, params, starts, prims)[0]}
+    runners["traced"] = jax_runner(scene, params, starts, prims, traced=True)[0]
+    for kind in MEMORY_KINDS:
+        mem = with_memory(scene, MemoryConfig(kind=kind), params, memory_key(seed))
+        mem_starts = jax.vmap(mem._wrap)(starts)  # the same starts, their memory fresh
+        runners[kind] = jax_runner(mem, params, mem_starts, prims, traced=True)[0]
+    timed = time_interleaved(runners, repeats)
+    per_cpu = {k: prims.size / t[2] for k, t in timed.items()}
+    return dict(
+        num_envs=int(prims.shape[1]),
+        ticks_per_cpu_s=per_cpu,
+        slowdown_vs_closed_cpu={k: per_cpu["closed"] / v for k, v in per_cpu.items()},
     )
 
 
@@ -177,6 +210,12 @@ def main(argv=None):
         action="store_true",
         help="pin this process to one core first (one XLA thread: the sweep workers' layout)",
     )
+    parser.add_argument(
+        "--no-world",
+        action="store_true",
+        help="skip the traced-params and memory-kind runs (the paper step's params passed traced, "
+        "and each memory kind, timed against the closed-over step)",
+    )
     add_debug_flag(parser)
     args = parser.parse_args(argv)
     core = None
@@ -225,6 +264,18 @@ def main(argv=None):
         )
     if c_step.load() is None:
         print(f"C reference skipped: {c_step.why_not()}", flush=True)
+    world = None
+    if not args.no_world:
+        world_b = 128 if args.smoke else WORLD_B
+        k_reset, k_prim = jax.random.split(jax.random.fold_in(key, world_b))
+        starts = jax.jit(lambda k: scene.reset_batch(k, params, world_b))(k_reset)
+        prims = jax.random.randint(k_prim, (ticks, world_b), 0, scene.num_primitives, jnp.int32)
+        world = world_runs(scene, params, starts, prims, repeats, args.seed)
+        print(
+            f"B={world_b}: CPU seconds per tick against the closed-over step: "
+            + ", ".join(f"{k} {v:.2f}x" for k, v in world["slowdown_vs_closed_cpu"].items()),
+            flush=True,
+        )
 
     payload = dict(
         benchmark="throughput",
@@ -243,6 +294,7 @@ def main(argv=None):
             b: e.get("ratio_vs_c_cpu_median_round") for b, e in per_b.items()
         },
         c_ticks_per_s={b: e["c"]["ticks_per_s"] if e["c"] else None for b, e in per_b.items()},
+        world_params=world,
         c_reference=(
             dict(source="benchmarks/c_step/step.c", cflags=c_step.cflags())
             if c_step.load()

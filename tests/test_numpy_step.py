@@ -91,7 +91,7 @@ def test_numpy_step_float32_is_close_too():
 def test_throughput_smoke_writes_results(tmp_path):
     from benchmarks.throughput import main
 
-    payload = main(["--smoke", "--out", str(tmp_path)])
+    payload = main(["--smoke", "--no-world", "--out", str(tmp_path)])
     import json
 
     saved = json.loads((tmp_path / "results.json").read_text())
@@ -110,3 +110,16 @@ def test_throughput_smoke_writes_results(tmp_path):
             assert len(rounds) == 2 and entry["ratio_vs_c_cpu_median_round"] == np.median(rounds)
     assert set(saved["ratio_vs_c"]) == {"128"} and "c_reference" in saved
     assert "versions" in saved and "device" in saved and payload["smoke"] is True
+    assert saved["world_params"] is None  # --no-world
+
+
+@pytest.mark.slow
+def test_throughput_times_traced_params_and_each_memory_kind(tmp_path):
+    """The world runs: the step with traced params and under each memory kind, timed against
+    the closed-over step in the same rounds. Catches: a kind left out of the comparison."""
+    from benchmarks.throughput import MEMORY_KINDS, main
+
+    world = main(["--smoke", "--out", str(tmp_path)])["world_params"]
+    assert set(world["slowdown_vs_closed_cpu"]) == {"closed", "traced", *MEMORY_KINDS}
+    assert world["slowdown_vs_closed_cpu"]["closed"] == 1.0
+    assert all(v > 0 for v in world["ticks_per_cpu_s"].values())
