@@ -3,6 +3,15 @@
 Params are pytrees separate from state (gymnax style): any array-valued field can
 be swept with `vmap`. Static fields fix shapes or code paths. `validate` gives a
 clear error naming the bad field; it checks concrete values and skips tracers.
+
+Jitted functions take the params as a traced argument, never in a closure, so one
+compilation serves every value of the world's params (`scenes.base.jit_over_params`,
+the evaluation harness, the sweep's batches). With Python-float params closed over,
+XLA folds what the step derives from them (`tick / substeps`, the focal length, ...)
+and the products of those constants; traced, it would compute them in float32 at run
+time and trajectories would drift by ulps. `prepare_soccer` therefore folds them once
+on the host (`SoccerConstants`, in `derived`), the way XLA does, and the scene reads
+them from there: traced prepared params give the bits the closed-over ones give.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ import numpy as np
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.pytree import pytree_dataclass, static
-from sensorseg_jax.scenes.base import GOAL, Scene
+from sensorseg_jax.scenes.base import GOAL, Scene, jit_over_params
 
 
 @pytree_dataclass
@@ -42,16 +42,16 @@ class SearchConfig:
 
 def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: int):
     """(starts, policy, state) -> (goals i32[A], ticks i32[A]) of `policy` with `state` set to each a."""
-    run = ev._run_trials_fn(scene, params, False)
+    run = ev._run_trials_fn(scene, False)
 
-    def score(starts, policy, state):
+    def score(p, starts, policy, state):
         def one(a):
-            final = run(starts, set_action(policy, state, a), jax.random.PRNGKey(0))
+            final = run(p, starts, set_action(policy, state, a), jax.random.PRNGKey(0))
             return jnp.sum(final.event == GOAL), jnp.sum(final.t)
 
         return jax.vmap(one)(jnp.arange(num_primitives))
 
-    return jax.jit(score)
+    return jit_over_params(scene, params, score)
 
 
 def search_actions(
