@@ -267,13 +267,7 @@ def build_config(args, overrides=()) -> m2.Method2Config:
         tie_break=args.tie_break,
         q_init=args.q_init,
     )
-    if args.smoke:
-        cfg = cfg.replace(
-            data_capacity=min(cfg.data_capacity, 512),
-            region_capacity=min(cfg.region_capacity, 16),
-            max_splits=4,
-        )
-    cfg = cfg.validate()
+    cfg = (cfg.smoke() if args.smoke else cfg).validate()
     return parse_set(cfg, overrides) if overrides else cfg
 
 

@@ -96,9 +96,7 @@ class Table1SweepConfig:
             proposed=t.proposed,
             fixed_length=t.fixed_length,
             previous_work=t.previous_work,
-            method2=m2.Method2Config(
-                num_trials=30, data_capacity=512, region_capacity=16, max_splits=4
-            ),
+            method2=m2.Method2Config(num_trials=30).smoke(),
         )
 
     def table1(self) -> T1.Table1Config:

@@ -89,6 +89,15 @@ class Method2Config:
     action_set: str = static("goal")  # "goal" | "targets" | "primitives" (docs/results.md)
     on_full: str = static("evict")  # "evict": documented eviction rule; "error": CapacityError
 
+    def smoke(self) -> "Method2Config":
+        """The same config with the capacities of a smoke run (tests, `--smoke`): at most 512 data
+        and 16 regions, 4 splits."""
+        return self.replace(
+            data_capacity=min(self.data_capacity, 512),
+            region_capacity=min(self.region_capacity, 16),
+            max_splits=4,
+        )
+
     def validate(self) -> "Method2Config":
         if self.action_set not in ACTION_SETS:
             raise ParamError(f"action_set={self.action_set!r} must be one of {ACTION_SETS}")
