@@ -16,9 +16,9 @@ Rates are env-ticks per wall second of the best call; `ticks_per_cpu_s` divides 
 the CPU time of that call instead (all threads), steadier on a shared machine.
 Terminal envs stay in the batch (frozen, still computed, as in every batched rollout);
 `running_fraction_end` says how many were still running after the scan.
-`world_params` (B = 4096): the step with its params passed traced, as every evaluation,
-build and sweep now passes them, and under each memory kind, in CPU seconds per tick
-against the closed-over step in alternating rounds (`slowdown_vs_closed_cpu`).
+`world_params` (B = 4096): the step and each memory kind with the params closed over and
+passed traced (as every evaluation, build and sweep now passes them), in alternating rounds:
+CPU seconds per tick traced against closed over (`traced_vs_closed_cpu`).
 """
 
 from __future__ import annotations
@@ -97,23 +97,27 @@ WORLD_B = 4096  # the batch the traced-params and memory runs are timed at
 
 
 def world_runs(scene, params, starts, prims, repeats, seed):
-    """At one batch: the paper step with its params closed over, passed traced, and under each
-    memory kind (traced); CPU-second rates in alternating rounds, ratios against the closed step."""
+    """At one batch, the paper step and each memory kind, with the params closed over and passed
+    traced: CPU-second rates in alternating rounds; `traced_vs_closed_cpu` per kind (the cost of
+    tracing the params), `vs_paper_closed_cpu` against the memoryless closed-over step."""
     from sensorseg_jax.scenes.memory import memory_key, with_memory
     from sensorseg_jax.sensing.memory import MemoryConfig
 
-    runners = {"closed": jax_runner(scene, params, starts, prims)[0]}
-    runners["traced"] = jax_runner(scene, params, starts, prims, traced=True)[0]
-    for kind in MEMORY_KINDS:
+    runners = {}
+    for kind in ("lost_side", *MEMORY_KINDS):
         mem = with_memory(scene, MemoryConfig(kind=kind), params, memory_key(seed))
-        mem_starts = jax.vmap(mem._wrap)(starts)  # the same starts, their memory fresh
-        runners[kind] = jax_runner(mem, params, mem_starts, prims, traced=True)[0]
+        mem_starts = starts if mem is scene else jax.vmap(mem._wrap)(starts)  # memory fresh
+        for traced in (False, True):
+            run = jax_runner(mem, params, mem_starts, prims, traced=traced)[0]
+            runners[f"{kind}/{'traced' if traced else 'closed'}"] = run
     timed = time_interleaved(runners, repeats)
     per_cpu = {k: prims.size / t[2] for k, t in timed.items()}
+    kinds = ("lost_side", *MEMORY_KINDS)
     return dict(
         num_envs=int(prims.shape[1]),
         ticks_per_cpu_s=per_cpu,
-        slowdown_vs_closed_cpu={k: per_cpu["closed"] / v for k, v in per_cpu.items()},
+        traced_vs_closed_cpu={k: per_cpu[f"{k}/closed"] / per_cpu[f"{k}/traced"] for k in kinds},
+        vs_paper_closed_cpu={k: per_cpu["lost_side/closed"] / v for k, v in per_cpu.items()},
     )
 
 
@@ -272,8 +276,8 @@ def main(argv=None):
         prims = jax.random.randint(k_prim, (ticks, world_b), 0, scene.num_primitives, jnp.int32)
         world = world_runs(scene, params, starts, prims, repeats, args.seed)
         print(
-            f"B={world_b}: CPU seconds per tick against the closed-over step: "
-            + ", ".join(f"{k} {v:.2f}x" for k, v in world["slowdown_vs_closed_cpu"].items()),
+            f"B={world_b}: CPU seconds per tick, params traced against closed over: "
+            + ", ".join(f"{k} {v:.2f}x" for k, v in world["traced_vs_closed_cpu"].items()),
             flush=True,
         )
 

@@ -84,7 +84,9 @@ class SoccerParams:
     ball_decay_period: float = 0.033  # s over which the ball's speed is multiplied by ball_decay
     ball_restitution: float = 1.0  # 1: elastic bounce off the (infinitely heavy) robot
     tick: float = 0.033  # one action primitive = one image frame
-    image_delay_ticks: int = 1  # observation lags the world by this many ticks (0 or 1)
+    # Observation lags the world by this many ticks (0 or 1). Static: traced, its select over
+    # the world made XLA recompute the step inside the camera's fusions (9.6x CPU per tick).
+    image_delay_ticks: int = static(1)
     motor_lag: float = 0.1  # s, first-order time constant of wheel speed
     trial_ticks: int = 500  # a trial that has not scored by then is a time-out
     start_margin: float = 0.1  # m between starts (ball, robot centre) and the field edge

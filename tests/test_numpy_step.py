@@ -120,6 +120,6 @@ def test_throughput_times_traced_params_and_each_memory_kind(tmp_path):
     from benchmarks.throughput import MEMORY_KINDS, main
 
     world = main(["--smoke", "--out", str(tmp_path)])["world_params"]
-    assert set(world["slowdown_vs_closed_cpu"]) == {"closed", "traced", *MEMORY_KINDS}
-    assert world["slowdown_vs_closed_cpu"]["closed"] == 1.0
+    assert set(world["traced_vs_closed_cpu"]) == {"lost_side", *MEMORY_KINDS}
+    assert world["vs_paper_closed_cpu"]["lost_side/closed"] == 1.0
     assert all(v > 0 for v in world["ticks_per_cpu_s"].values())
