@@ -104,10 +104,14 @@ def classify(ells: Ellipsoids, x):
     return slot, any_inside
 
 
+MIN_COMPACT_SIZE = 16  # the smallest compact size: a build's first stages share one compiled shape
+
+
 def compact_size(ells: Ellipsoids) -> int:
-    """The number of active slots rounded up to a power of two (host-side): a compact size
-    that keeps the number of distinct compiled shapes small."""
-    return 1 << max(int(jnp.sum(ells.active)) - 1, 0).bit_length()
+    """The number of active slots rounded up to a power of two, at least MIN_COMPACT_SIZE
+    (host-side): a compact size that keeps the number of distinct compiled shapes small (each
+    size compiles the construction's stage again, ~10-30 s on a 2-core CPU)."""
+    return max(MIN_COMPACT_SIZE, 1 << max(int(jnp.sum(ells.active)) - 1, 0).bit_length())
 
 
 def compact_order(ells: Ellipsoids, size: int):
