@@ -54,9 +54,10 @@ def _random_walk(scene, params, n=600, ticks=40):
 def test_traced_params_give_the_closed_over_bits(params):
     """The step under prepared params passed traced equals the step with the same params closed
     over as Python floats, bit for bit, over 40 ticks of random primitives (what keeps Table 1's
-    rows equal). Catches: a constant derived in float32 at run time instead of folded on the
-    host (e.g. `wheel_base`, `tick / substeps`), or a product of constants XLA folds
-    (`0.5 * omega * dt`) computed in another order."""
+    rows equal). Catches: a product of constants that XLA folds (`0.5 * omega * dt`) computed in
+    another order (mutation run: caught). Constants derived in float32 at run time instead of
+    folded on the host give the same floats at these two points (mutation run: not caught); the
+    Table 1 comparison is the check for those."""
     starts, prims = _random_walk(SCENE, params)
     closed = jax.jit(lambda s, a: _roll(SCENE, params, s, a))(starts, prims)
     traced = jax.jit(lambda p, s, a: _roll(SCENE, p, s, a))(SCENE.prepare(params), starts, prims)
@@ -66,8 +67,8 @@ def test_traced_params_give_the_closed_over_bits(params):
 
 def test_a_vmap_over_two_world_points_gives_each_unbatched_run():
     """`vmap` over two prepared world points (stacked) gives, per member, what each point's own
-    unbatched run gives. Catches: a world param baked into the program as a constant (the
-    members would share one value)."""
+    unbatched run gives. Catches: one point's folded constants served to another (the prepare
+    cache keyed wrongly; mutation run: caught)."""
     points = [BASE, OTHER]
     runs = [_random_walk(SCENE, p) for p in points]
     one = [jax.jit(lambda s, a, p=p: _roll(SCENE, p, s, a))(*run) for p, run in zip(points, runs)]
