@@ -42,7 +42,7 @@ from sensorseg_jax.learning.policy import EpsilonPolicy
 from sensorseg_jax.methods import action_search as AS
 from sensorseg_jax.methods import grid as G
 from sensorseg_jax.methods import method1 as M
-from sensorseg_jax.params import CameraParams, ParamError, widened
+from sensorseg_jax.params import ParamError, widened
 from sensorseg_jax.plotting.states import table1_figure
 from sensorseg_jax.results import load_or_run
 from sensorseg_jax.scenes import make_scene, scene_names
@@ -104,12 +104,12 @@ class WorldReadings:
     view_deg: float | None = None
 
     def __post_init__(self):
-        if self.fov_deg is not None:
-            widened(CameraParams(), self.fov_deg)  # a ParamError naming a bad angle
-        if self.view_deg is not None:
-            v = self.view_deg
+        for name in ("fov_deg", "view_deg"):
+            v = getattr(self, name)
+            if v is None:
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < 180):
-                raise ParamError(f"view_deg={v!r} must be a view angle in degrees in (0, 180)")
+                raise ParamError(f"{name}={v!r} must be a view angle in degrees in (0, 180)")
 
     def apply(self, params):
         changes = {

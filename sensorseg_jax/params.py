@@ -175,7 +175,6 @@ class ViewConstants:
     half_height: float
     tan_half: float  # tan of the horizontal half-angle
     near: float  # m
-    ball_radius: float  # m
     ball_v: float  # focal * (ball radius - camera height): the ball centre's image v times depth
     ball_r: float  # focal * ball radius: its image radius times depth
     goal_top: float  # focal * (goal height - camera height)
@@ -227,7 +226,6 @@ def view_constants(params: "SoccerParams", camera: CameraParams | None = None) -
         half_height=half_h,
         tan_half=half_w / f,
         near=cam.near,
-        ball_radius=radius,
         ball_v=f * (radius - cam.height),
         ball_r=f * radius,
         goal_top=f * (params.goal_height - cam.height),

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sensorseg_jax.params import ParamError, widened
+from sensorseg_jax.params import ParamError, view_constants, widened
 from sensorseg_jax.pytree import pytree_dataclass
 from sensorseg_jax.scenes.base import RUNNING, Scene, SceneState, freeze_if_done
 from sensorseg_jax.sensing import memory as MEM
@@ -138,13 +138,14 @@ def true_view(scene, world, params):
     if not all(hasattr(poses, f) for f in ("robot_xy", "theta", "ball_xy")):
         raise ParamError(f"scene {scene.name!r} has no robot and ball poses for dead_reckoned")
     derived = getattr(params, "derived", None)
-    if derived is not None and derived.wide_view is not None:
-        return project_scene(
-            poses.robot_xy, poses.theta, poses.ball_xy, params, view=derived.wide_view
+    view = (
+        derived.wide_view  # folded on the host (`prepare_soccer`)
+        if derived is not None and derived.wide_view is not None
+        else view_constants(
+            params, widened(getattr(params, "observed_camera", params.camera), 179.0)
         )
-    camera = getattr(params, "observed_camera", params.camera)
-    wide = params.replace(camera=widened(camera, 179.0))
-    return project_scene(poses.robot_xy, poses.theta, poses.ball_xy, wide)
+    )
+    return project_scene(poses.robot_xy, poses.theta, poses.ball_xy, params, view=view)
 
 
 def fit_odometry(scene: Scene, params, config: MEM.MemoryConfig, key) -> MEM.OdometryModel:
