@@ -16,6 +16,7 @@ failure taxonomy, states and search ticks), readings.md and readings.png.
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -179,6 +180,75 @@ def markdown(entries: list[dict], meta: str) -> str:
     return "\n".join(lines) + f"\n\n{meta}\n"
 
 
+# The readings.toml grid point (dotted override, value) that is each alternative's: the same
+# point rebuilt by `experiments.sweep`. The evaluation-only trial limits have none (the grid's
+# `world.trial_ticks` retrains every row under that limit: another point).
+SWEEP_POINTS = {
+    ("defaults", "defaults"): None,
+    ("ball friction's unit", "x0.8 per second"): ("world.ball_decay_period", 1.0),
+    ("field boundary", "walls"): ("world.walls", True),
+    **{("method 1's decision rule", r): ("proposed.switch_on", r) for r in M.SWITCH_RULES},
+    ("method 1's lost switch", "off"): ("proposed.lost_switch", False),
+    ("what the baseline keeps", "last table"): ("previous_work.keep", "last"),
+    ("loops", f"epsilon {EPSILON}"): ("eval_epsilon", EPSILON),
+}
+COMPARED = ("success_rate", "num_states", "search_ticks", "failures")
+
+
+def sweep_agreement(entries: list[dict], sweep_dir: Path) -> tuple[list[dict], int]:
+    """Each (alternative, row) of `entries` against the record of the same point in a sweep of
+    experiments/grids/readings.toml (`experiments.sweep --out sweep_dir`). Returns one line per
+    point both ran (which fields differ, if any) and the number that differ."""
+    records = {}
+    for path in sorted((Path(sweep_dir) / "records").glob("*.json")):
+        rec = json.loads(path.read_text())
+        if rec.get("status") != "ok":
+            continue
+        over = {k: v for k, v in rec["params"].items() if k not in ("method", "trials")}
+        records[(rec["params"]["method"], tuple(sorted(over.items())))] = rec["metrics"]
+    lines, differ = [], 0
+    for e in entries:
+        point = SWEEP_POINTS.get((e["reading"], e["alternative"]), "none")
+        if point == "none":
+            continue
+        over = () if point is None else (point,)
+        for method, row in e["rows"].items():
+            rec = records.get((method, over))
+            if rec is None:
+                continue
+            bad = [k for k in COMPARED if rec.get(k) != row.get(k)]
+            differ += bool(bad)
+            lines.append(
+                {
+                    "reading": e["reading"],
+                    "alternative": e["alternative"],
+                    "method": method,
+                    "success_rate": row["success_rate"],
+                    "sweep_success_rate": rec.get("success_rate"),
+                    "differs": bad,
+                }
+            )
+    return lines, differ
+
+
+def agreement_markdown(lines: list[dict], differ: int, sweep_dir) -> str:
+    out = [
+        f"Readings against the sweep in `{sweep_dir}` (experiments/grids/readings.toml), every "
+        f"point both ran; compared: {', '.join(COMPARED)}.",
+        "",
+        "| reading | alternative | row | success % (readings / sweep) | differs |",
+        "|---|---|---|---|---|",
+    ]
+    for x in lines:
+        sweep = x["sweep_success_rate"]
+        out.append(
+            f"| {x['reading']} | {x['alternative']} | {x['method']} | "
+            f"{100 * x['success_rate']:.2f} / {100 * sweep:.2f} | {', '.join(x['differs']) or '—'} |"
+        )
+    out += ["", f"{len(lines)} points compared, {differ} differ."]
+    return "\n".join(out) + "\n"
+
+
 def main(argv=None):
     parser = base_parser("readings", __doc__.split("\n\n")[0])
     parser.add_argument(
@@ -189,6 +259,14 @@ def main(argv=None):
     )
     parser.add_argument("--fresh", action="store_true", help="recompute saved parts")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    parser.add_argument(
+        "--check-sweep",
+        metavar="DIR",
+        default=None,
+        help="also compare every point with its record in DIR, a sweep of "
+        "experiments/grids/readings.toml (experiments.sweep --out DIR): writes "
+        "sweep_agreement.md and exits 1 if any differs",
+    )
     args = parser.parse_args(argv)
     started = time.perf_counter()
     base = T1.Table1Config.smoke() if args.smoke else T1.Table1Config()
@@ -228,6 +306,13 @@ def main(argv=None):
     )
     print((Path(args.out) / "readings.md").read_text())
     print(f"wrote {path}")
+    if args.check_sweep:
+        lines, differ = sweep_agreement(entries, Path(args.check_sweep))
+        text = agreement_markdown(lines, differ, args.check_sweep)
+        (Path(args.out) / "sweep_agreement.md").write_text(text)
+        print(text)
+        if differ or not lines:
+            raise SystemExit(1)
 
 
 if __name__ == "__main__":

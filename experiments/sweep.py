@@ -21,14 +21,15 @@ the batches to a Ray cluster (`pip install -e '.[cluster]'`).
 
 Experiment `table1` (`Table1Sweep`): one row of Table 1 per point, chosen by `method`:
   previous_work  hand-designed grid + Q-learning   (run alone, as in experiments.table1)
-  proposed       method 1                          (vmapped: `method1.make_build`)
+  proposed       method 1                          (vmapped: `method1.build_batch`)
   fixed_length   method 1 with one-tick actions    (run alone, as in experiments.table1)
   method2        method 2, trained for method2.num_trials trials then its greedy policy
                  (vmapped: `method2.make_train`)
 Every point is evaluated on the Table 1 starts of its seed (`--trials` of them), with
 the keys experiments.table1 uses, so a previous_work / fixed_length record is that
-seed's Table 1 row. `proposed` goes through `make_build` (all stages scanned, no slot
-compaction): the same construction as `method1.build`, not bit for bit the same run.
+seed's Table 1 row. `proposed` goes through `build_batch`: `method1.build`'s loop of stages,
+each stage one vmapped call over the batch (the same construction; the vmapped ellipsoid fit
+can differ from the unbatched one in the last bit).
 States are counted with ball and goal observed, as in Table 1 (for method 2, regions
 whose data are mostly observed; all regions under `num_states_all`).
 """
@@ -61,6 +62,7 @@ from experiments.common import (
 from sensorseg_jax._xla import enable_compilation_cache
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
+from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.params import ParamError, check_batch_size
@@ -125,8 +127,15 @@ class Table1SweepConfig:
 
 
 @functools.lru_cache(maxsize=None)
+def _scene_of(name: str):
+    return make_scene(name)
+
+
+@functools.lru_cache(maxsize=None)
 def _scene(name: str, world: T1.WorldReadings = T1.WorldReadings()):
-    scene = make_scene(name)
+    """The scene (one object per name: every world point shares its compiled programs, which
+    are keyed on the scene) and the point's params."""
+    scene = _scene_of(name)
     return scene, world.apply(scene.default_params()).validate()
 
 
@@ -153,20 +162,31 @@ def _world(scene_name: str, world: T1.WorldReadings):
     return scene.prepare(params)
 
 
-def _method1_batched(scene_name: str, config: M.Method1Config, world_structure, eval_epsilon):
-    key = ("proposed", scene_name, structure(config), world_structure, eval_epsilon)
+def _method1_eval(scene_name: str, world_structure, eval_epsilon):
+    """The batched evaluation of built method 1 policies (one compile per batch structure)."""
+    key = ("proposed", scene_name, world_structure, eval_epsilon)
     if key not in _BATCHED:
         scene, _ = _scene(scene_name)
 
-        def one(cfg, params, k, starts):
-            res = M.make_build(scene, params, cfg)(k)
+        def one(params, policy, starts):
             final = ev.run_trials(
-                scene, params, starts, T1.with_epsilon(scene, res.policy, eval_epsilon)
+                scene, params, starts, T1.with_epsilon(scene, policy, eval_epsilon)
             )
-            return res, final.event, final.t
+            return final.event, final.t
 
         _BATCHED[key] = batched(one)
     return _BATCHED[key]
+
+
+def _method1_batch(scene_name: str, configs, params, world, keys, starts, eval_epsilon):
+    """Method 1 built for every point of a batch (`method1.build_batch`: each stage one vmapped
+    call), then each point's compacted policy evaluated on its own starts."""
+    scene, _ = _scene(scene_name)
+    res = M.build_batch(scene, params, configs, keys)
+    size = E.compact_size(res.policy.ells)  # the largest member's: one shape for the batch
+    policy = jax.vmap(lambda p: p.compact_to(size))(res.policy)
+    event, t = _method1_eval(scene_name, world, eval_epsilon)(params, policy, starts)
+    return jax.device_get(res), event, t
 
 
 def _method2_batched(scene_name: str, config: m2.Method2Config, world_structure):
@@ -218,7 +238,7 @@ class Table1Sweep(Experiment):
     def batch_key(self, c: Table1SweepConfig):
         """Points that differ only in leaves (the method's floats, the world's params) batch."""
         world = structure(_world(c.scene, c.world))
-        if c.method == "proposed" and not c.proposed.explore_envs:
+        if c.method == "proposed" and not (c.proposed.explore_envs or c.proposed.start_walk_ticks):
             return ("proposed", c.scene, c.trials, structure(c.proposed), world, c.eval_epsilon)
         if c.method == "method2":
             return ("method2", c.scene, c.trials, structure(c.method2), world)
@@ -234,8 +254,8 @@ class Table1Sweep(Experiment):
         params, world = stack(worlds), structure(worlds[0])
         if c0.method == "proposed":
             sub = [c.proposed for c in configs]
-            res, event, t = _method1_batched(c0.scene, sub[0], world, c0.eval_epsilon)(
-                stack(sub), params, keys, starts
+            res, event, t = _method1_batch(
+                c0.scene, stack(sub), params, world, keys, starts, c0.eval_epsilon
             )
             return [
                 self._method1_metrics(c0.scene, cfg, r, e, tt)

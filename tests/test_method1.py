@@ -97,6 +97,45 @@ def test_jitted_scan_build_vmaps_over_seeds_and_matches_the_driver(built):
     )
 
 
+def test_batched_build_gives_each_member_what_build_gives_it_alone(monkeypatch):
+    """The sweeps' `build_batch` (each stage one vmapped call) over two points that differ in a
+    world leaf (the goal's radius) and the key: member by member, the states of `build` run
+    alone. The first member finishes after one stage with 4 states, the second after two with
+    8. Catches a batch that shares one member's params or key with the other, and a loop that
+    stops when the first member finishes (mutation runs: each caught)."""
+    monkeypatch.setattr(E, "MIN_COMPACT_SIZE", 2)  # compact sizes that differ between members
+    cfg = dataclasses.replace(CFG, coverage_threshold=0.25)
+    points = [
+        (dataclasses.replace(PARAMS, goal_radius=8.0), cfg, jax.random.PRNGKey(0)),
+        (PARAMS, cfg, jax.random.PRNGKey(1)),
+    ]
+    stacked = [jax.tree.map(lambda *a: jnp.stack(a), *col) for col in zip(*points)]
+    both = M.build_batch(SCENE, *stacked)
+    assert [int(n) for n in both.build.num_stages] == [1, 2]
+    for i, (params, cfg, key) in enumerate(points):
+        alone = M.build(SCENE, params, cfg, key, progress=False)
+        member = jax.tree.map(lambda x: x[i], both)
+        for name in ("active", "rank"):
+            np.testing.assert_array_equal(
+                np.asarray(getattr(member.policy.ells, name)),
+                np.asarray(getattr(alone.policy.ells, name)),
+            )
+        for name in ("mean", "cov", "whiten"):  # the vmapped fit: equal to rounding
+            np.testing.assert_allclose(
+                np.asarray(getattr(member.policy.ells, name)),
+                np.asarray(getattr(alone.policy.ells, name)),
+                rtol=1e-5,
+                atol=1e-6,
+            )
+        for name in ("stage_ticks", "stage_points", "num_stages", "transitions"):
+            np.testing.assert_array_equal(
+                np.asarray(getattr(member.build, name)), np.asarray(getattr(alone.build, name))
+            )
+        np.testing.assert_array_equal(
+            np.asarray(member.policy.lost_actions), np.asarray(alone.policy.lost_actions)
+        )
+
+
 @pytest.mark.parametrize(
     "switch_on, floor", [("state_change", 0.95), ("lower_or_leave", 0.95), ("lower_stage", 0.75)]
 )

@@ -434,3 +434,70 @@ def test_local_workers_match_in_process(tmp_path, monkeypatch):
     ran = worker_pids(tmp_path / "two")  # the batches ran in the pool's processes, not this one
     assert ran and os.getpid() not in ran, ran
     assert worker_count(1, 5) == 1 and worker_count(4, 2) == 2 and worker_count(0, 100) >= 1
+
+
+def test_a_world_sweep_compiles_once_per_batch_structure():
+    """Method 1 rows over world points (the time limit, a traced leaf of the world's params):
+    a second batch with other world values and other seeds runs on the first batch's compiled
+    programs, with no compile (the compile counter), and each member is its own point. Catches
+    the batch key or the batched build keying on the world's values, the old closure (one
+    compile per world point)."""
+    from experiments import sweep as S
+    from experiments import table1 as T1
+    from sensorseg_jax.timing import PhaseTimer
+
+    base = S.Table1SweepConfig.smoke()
+    base = base.__class__(
+        **{
+            **{f: getattr(base, f) for f in base.__dataclass_fields__},
+            "scene": "gridworld",
+            "trials": 64,
+            "proposed": base.proposed.replace(
+                rollouts_per_stage=4096, coverage_samples=512, lost_rollouts=256
+            ),
+        }
+    )
+    point = lambda ticks: base.__class__(  # noqa: E731
+        **{
+            **{f: getattr(base, f) for f in base.__dataclass_fields__},
+            "world": T1.WorldReadings(trial_ticks=ticks),
+        }
+    )
+    exp = S.Table1Sweep(smoke=True)
+    first = [point(300), point(900)]
+    assert exp.batch_key(first[0]) == exp.batch_key(first[1])
+    exp.run_batch(first, [0, 1])
+    with PhaseTimer() as timer:
+        rows = exp.run_batch([point(20), point(600)], [2, 3])
+    assert timer.summary()["compiles"] == 0
+    # 20 ticks is too short to reach the goal from most starts: the members are their own points.
+    assert rows[0]["success_rate"] < rows[1]["success_rate"]
+
+
+def test_summary_plot_takes_a_categorical_axis(tmp_path):
+    """A block swept over names or switches (readings.toml sweeps `method`): the plot places
+    them as categories, sorted by name, and numbers stay numbers. Catches the axis cast to
+    float (the readings sweep died on 'fixed_length' after all its points had run)."""
+    from sensorseg_jax.sweeps.plot import aggregate, summary_plot
+
+    records = [
+        {
+            "key": f"{m}-{s}",
+            "status": OK,
+            "block": 0,
+            "swept": ["method"],
+            "seed": s,
+            "params": {"method": m},
+            "metrics": {"success_rate": v + s / 10},
+        }
+        for m, v in (("proposed", 0.3), ("fixed_length", 0.0), ("previous_work", 0.4))
+        for s in (0, 1)
+    ]
+    rows = [{"status": OK, "method": r["params"]["method"], **r["metrics"]} for r in records]
+    ((xs, mean, _, n, _),) = aggregate(rows, "method", "success_rate").values()
+    assert xs == ["fixed_length", "previous_work", "proposed"]
+    assert list(n) == [2, 2, 2] and abs(mean[2] - 0.35) < 1e-9
+    numbers = [{"status": OK, "t": t, "m": t / 100} for t in (1000, 250, 500)]
+    assert list(aggregate(numbers, "t", "m")[()][0]) == [250, 500, 1000]
+    path = summary_plot(records, {"success_rate": "success"}, tmp_path / "summary.png")
+    assert path.stat().st_size > 1000

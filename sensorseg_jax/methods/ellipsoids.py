@@ -110,8 +110,10 @@ MIN_COMPACT_SIZE = 16  # the smallest compact size: a build's first stages share
 def compact_size(ells: Ellipsoids) -> int:
     """The number of active slots rounded up to a power of two, at least MIN_COMPACT_SIZE
     (host-side): a compact size that keeps the number of distinct compiled shapes small (each
-    size compiles the construction's stage again, ~10-30 s on a 2-core CPU)."""
-    return max(MIN_COMPACT_SIZE, 1 << max(int(jnp.sum(ells.active)) - 1, 0).bit_length())
+    size compiles the construction's stage again, ~10-30 s on a 2-core CPU). For ellipsoids
+    stacked over a batch, the largest member's: one shape serves the whole batch."""
+    most = int(jnp.max(jnp.sum(ells.active, axis=-1)))
+    return max(MIN_COMPACT_SIZE, 1 << max(most - 1, 0).bit_length())
 
 
 def compact_order(ells: Ellipsoids, size: int):

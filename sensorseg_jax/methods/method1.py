@@ -12,7 +12,8 @@ The paper's "Algorithm for the first method", for any scene:
 Search time = every tick simulated while building, summed over all envs.
 
 One stage is one pure function (`make_stage`): the Python driver `build` loops over
-stages with a progress bar; `make_build` scans the same function for `vmap` over seeds.
+stages with a progress bar; `build_batch` runs the same loop with each stage vmapped over a
+batch of points (the sweeps); `make_build` scans the same function for `vmap` over seeds.
 Beyond the paper (off by default): a precision boundary per state, an action that ends
 after its state's longest built run, a Q-learned map over the states (`learn_actions`);
 `methods.action_search` chooses each state's primitive by trial (Table 1's proposed_plus).
@@ -196,8 +197,11 @@ class Method1Policy(Policy):
         order: the same decisions, fewer ellipsoids to test per tick. Slot numbers change,
         so keep the full policy where slots are matched to the build (host-side: needs the
         number of active slots)."""
-        size = E.compact_size(self.ells)
-        if size >= self.ells.active.shape[0]:
+        return self.compact_to(E.compact_size(self.ells))
+
+    def compact_to(self, size: int) -> "Method1Policy":
+        """`compact` to a given size (>= the active slots): vmappable, for a batch's shared size."""
+        if size >= self.ells.active.shape[-1]:
             return self
         order = E.compact_order(self.ells, size)
         return self.replace(
@@ -973,6 +977,56 @@ def learn_actions(
         progress,
     )
     return Method1QPolicy(states=states, q=q), log
+
+
+_BATCH_PROGRAMS: dict = {}  # (scene, config structure) -> build_batch's jitted programs
+
+
+def _batch_programs(scene: Scene, config: Method1Config):
+    """`build_batch`'s jitted, vmapped programs (coverage sample, stage, lost actions), kept per
+    scene and config structure: a sweep's next batch runs on the compiled ones."""
+    key = (scene, jax.tree.structure(config))
+    if key not in _BATCH_PROGRAMS:
+
+        def lost(p, c, ells, k, size):
+            fn = lambda p, c, e, k: make_lost_actions(scene, p, c)(E.compact(e, size), k)  # noqa: E731
+            return jax.vmap(fn)(p, c, ells, k)
+
+        _BATCH_PROGRAMS[key] = (
+            jax.jit(jax.vmap(lambda p, c, k: coverage_sample(scene, p, c, k))),
+            jax.jit(jax.vmap(lambda p, c, *a: make_stage(scene, p, c)(*a))),
+            jax.jit(lost, static_argnames="size"),
+        )
+    return _BATCH_PROGRAMS[key]
+
+
+def build_batch(scene: Scene, params, config: Method1Config, keys) -> Method1Result:
+    """`build` for a batch of points that differ only in leaves: `params` (prepared, then
+    stacked), `config` and `keys` stacked on a leading axis. Returns the stacked results.
+
+    The same host loop of stages as `build`, each stage one vmapped call over the whole batch
+    at the largest member's compact size, until every member has finished. Each program
+    compiles once per batch structure; a member that finishes early only idles (a finished
+    stage is a no-op), and each member gets exactly the states `build` gives it alone."""
+    if config.explore_envs or config.start_walk_ticks:
+        raise ParamError(
+            "build_batch supports reset starts only (explore_envs=0, start_walk_ticks=0); "
+            "use build() per point"
+        )
+    cover, stage, lost = _batch_programs(scene, config)
+    split = jax.vmap(lambda k: jax.random.split(k, 4))(keys)
+    k_cover, k_stages, k_lost = split[:, 0], split[:, 1], split[:, 2]
+    cover_x = cover(params, config, k_cover)
+    bs = jax.vmap(lambda c: init_build(scene, c))(config)
+    stage_keys = jax.vmap(lambda k: jax.random.split(k, config.max_stages))(k_stages)
+    for i in range(config.max_stages):
+        size = E.compact_size(bs.ells)
+        order = jax.vmap(lambda e: E.compact_order(e, size))(bs.ells)
+        bs = stage(params, config, bs, stage_keys[:, i], cover_x, order)
+        if bool(jnp.all(bs.finished)):
+            break
+    lost_out = lost(params, config, bs.ells, k_lost, size=E.compact_size(bs.ells))
+    return jax.vmap(lambda c, b, lost: _finish(scene, c, b, lost))(config, bs, lost_out)
 
 
 def make_build(scene: Scene, params, config: Method1Config):

@@ -11,8 +11,14 @@ import numpy as np
 from sensorseg_jax.sweeps.store import OK, flat_row
 
 
+def is_numeric(values) -> bool:
+    """Numbers (not bools) can be an x axis as they are; anything else is categorical."""
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
 def aggregate(rows: list[dict], x: str, metric: str, by: tuple[str, ...] = ()):
-    """{by-values: (xs, mean, std, n, [(x, value) per seed])} over status-ok rows."""
+    """{by-values: (xs, mean, std, n, [(x, value) per seed])} over status-ok rows; numeric xs
+    sorted, categorical ones (names, switches) by name."""
     groups = defaultdict(lambda: defaultdict(list))
     for r in rows:
         v = r.get(metric)
@@ -21,10 +27,10 @@ def aggregate(rows: list[dict], x: str, metric: str, by: tuple[str, ...] = ()):
         groups[tuple(r.get(b) for b in by)][r[x]].append(float(v))
     out = {}
     for g, per_x in groups.items():
-        xs = sorted(per_x)
+        xs = sorted(per_x, key=None if is_numeric(per_x) else str)
         vals = [np.asarray(per_x[k]) for k in xs]
         out[g] = (
-            np.asarray(xs, float),
+            xs,
             np.array([v.mean() for v in vals]),
             np.array([v.std(ddof=1) if v.size > 1 else 0.0 for v in vals]),
             np.array([v.size for v in vals]),
@@ -56,16 +62,28 @@ def summary_plot(
         fixed = {k: v for k, v in params.items() if k not in swept and k in _block_keys(records, b)}
         label = ", ".join(f"{k}={v}" for k, v in fixed.items())
         block_rows = [r for r in rows if r["block"] == b]
+        values = {r[x] for r in block_rows if x in r}
+        numeric = is_numeric(values)
+        values = sorted(values, key=None if numeric else str)
+        at = (lambda v: v) if numeric else values.index  # noqa: E731
         for j, (metric, ylabel) in enumerate(metrics.items()):
             ax = axes[i, j]
             for g, (xs, mean, std, n, dots) in aggregate(block_rows, x, metric, by).items():
                 name = ", ".join(f"{k}={v}" for k, v in zip(by, g)) or None
                 line = ax.errorbar(
-                    xs, mean, yerr=std, marker="o", ms=4, capsize=3, lw=1.2, label=name
+                    [at(v) for v in xs],
+                    mean,
+                    yerr=std,
+                    marker="o",
+                    ms=4,
+                    capsize=3,
+                    lw=1.2,
+                    ls="-" if numeric else "none",  # categories: no line between them
+                    label=name,
                 )
                 dx, dy = zip(*dots)
                 ax.scatter(
-                    dx,
+                    [at(v) for v in dx],
                     dy,
                     s=14,
                     alpha=0.55,
@@ -79,6 +97,8 @@ def summary_plot(
                     else f"mean ± sd over {int(n.max())} seeds",
                     fontsize=8,
                 )
+            if not numeric:
+                ax.set_xticks(range(len(values)), [str(v) for v in values], fontsize=7)
             ax.set_xlabel(x)
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
