@@ -68,7 +68,14 @@ from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.scenes import make_scene, scene_names
 from sensorseg_jax.sweeps import OK, Experiment, load_grid, run_sweep
-from sensorseg_jax.sweeps.batching import batched, stack, structure, unstack
+from sensorseg_jax.sweeps.batching import (
+    batch_size,
+    batched,
+    shard_batch,
+    stack,
+    structure,
+    unstack,
+)
 from sensorseg_jax.sweeps.plot import summary_plot
 from sensorseg_jax.sweeps.store import ResultStore, flat_row
 
@@ -180,13 +187,17 @@ def _method1_eval(scene_name: str, world_structure, eval_epsilon):
 
 def _method1_batch(scene_name: str, configs, params, world, keys, starts, eval_epsilon):
     """Method 1 built for every point of a batch (`method1.build_batch`: each stage one vmapped
-    call), then each point's compacted policy evaluated on its own starts."""
+    call), then each point's compacted policy evaluated on its own starts. With several local
+    devices the batch is padded and split over them, and every jitted stage follows its inputs."""
     scene, _ = _scene(scene_name)
+    n = batch_size(keys)
+    if len(jax.local_devices()) > 1:
+        configs, params, keys, starts = shard_batch((configs, params, keys, starts))
     res = M.build_batch(scene, params, configs, keys)
     size = E.compact_size(res.policy.ells)  # the largest member's: one shape for the batch
     policy = jax.vmap(lambda p: p.compact_to(size))(res.policy)
     event, t = _method1_eval(scene_name, world, eval_epsilon)(params, policy, starts)
-    return jax.device_get(res), event, t
+    return jax.tree.map(lambda a: a[:n], (jax.device_get(res), event, t))
 
 
 def _method2_batched(scene_name: str, config: m2.Method2Config, world_structure):

@@ -501,3 +501,48 @@ def test_summary_plot_takes_a_categorical_axis(tmp_path):
     assert list(aggregate(numbers, "t", "m")[()][0]) == [250, 500, 1000]
     path = summary_plot(records, {"success_rate": "success"}, tmp_path / "summary.png")
     assert path.stat().st_size > 1000
+
+
+METHOD1_SHARD_SCRIPT = textwrap.dedent(
+    """
+    import json, jax
+    import sensorseg_jax
+    from experiments import sweep as S
+    from experiments import table1 as T1
+    base = S.Table1SweepConfig.smoke()
+    F = base.__dataclass_fields__
+    small = base.proposed.replace(rollouts_per_stage=4096, coverage_samples=512, lost_rollouts=256)
+    point = lambda t: base.__class__(**{**{f: getattr(base, f) for f in F}, "scene": "gridworld",
+        "trials": 64, "proposed": small, "world": T1.WorldReadings(trial_ticks=t)})
+    rows = S.Table1Sweep(smoke=True).run_batch([point(20), point(300), point(900)], [0, 1, 2])
+    print(json.dumps([len(jax.local_devices())]
+                     + [[r["success_rate"], r["num_states"], r["search_ticks"]] for r in rows]))
+    """
+)
+
+
+@pytest.mark.slow
+def test_method1_batches_split_over_two_host_devices_as_on_one():
+    """The sweep's method 1 batch of three world points, padded and split over two host devices,
+    gives each point what one device gives. Catches the padding member's row returned as a
+    point's, or the batch left unpadded (three members do not split over two devices)."""
+    outs = []
+    for devices in (1, 2):
+        env = {
+            **os.environ,
+            "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
+            "JAX_PLATFORMS": "cpu",
+        }
+        res = subprocess.run(
+            [sys.executable, "-c", METHOD1_SHARD_SCRIPT],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert res.returncode == 0, res.stderr[-3000:]
+        outs.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    assert outs[0][0] == 1 and outs[1][0] == 2
+    assert outs[1][1:] == outs[0][1:] and len(outs[0]) == 4
+    assert outs[0][1] != outs[0][2]  # the members are their own points
