@@ -359,22 +359,27 @@ SHARD_SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_batches_shard_over_two_host_devices():
+def on_host_devices(script: str, devices: int, timeout: int = 240):
+    """Run `script` in a fresh process with `devices` forced host devices; its last line, as JSON."""
     env = {
         **os.environ,
-        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+        "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
         "JAX_PLATFORMS": "cpu",
     }
     res = subprocess.run(
-        [sys.executable, "-c", SHARD_SCRIPT],
+        [sys.executable, "-c", script],
         cwd=ROOT,
         env=env,
         capture_output=True,
         text=True,
-        timeout=240,
+        timeout=timeout,
     )
     assert res.returncode == 0, res.stderr[-3000:]
-    out = json.loads(res.stdout.strip().splitlines()[-1])
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_batches_shard_over_two_host_devices():
+    out = on_host_devices(SHARD_SCRIPT, 2)
     assert out["devices"] == 2 and out["input_devices"] == 2 and out["output_devices"] == 2
     assert out["padded"] == 4
     assert out["both"] == out["one"]
@@ -526,23 +531,7 @@ def test_method1_batches_split_over_two_host_devices_as_on_one():
     """The sweep's method 1 batch of three world points, padded and split over two host devices,
     gives each point what one device gives. Catches the padding member's row returned as a
     point's, or the batch left unpadded (three members do not split over two devices)."""
-    outs = []
-    for devices in (1, 2):
-        env = {
-            **os.environ,
-            "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
-            "JAX_PLATFORMS": "cpu",
-        }
-        res = subprocess.run(
-            [sys.executable, "-c", METHOD1_SHARD_SCRIPT],
-            cwd=ROOT,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
-        assert res.returncode == 0, res.stderr[-3000:]
-        outs.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    outs = [on_host_devices(METHOD1_SHARD_SCRIPT, devices, timeout=600) for devices in (1, 2)]
     assert outs[0][0] == 1 and outs[1][0] == 2
     assert outs[1][1:] == outs[0][1:] and len(outs[0]) == 4
     assert outs[0][1] != outs[0][2]  # the members are their own points
