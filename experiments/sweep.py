@@ -31,7 +31,11 @@ seed's Table 1 row. `proposed` goes through `build_batch`: `method1.build`'s loo
 each stage one vmapped call over the batch (the same construction; the vmapped ellipsoid fit
 can differ from the unbatched one in the last bit).
 States are counted with ball and goal observed, as in Table 1 (for method 2, regions
-whose data are mostly observed; all regions under `num_states_all`).
+whose data are mostly observed; all regions under `num_states_all`). `memory` (a kind of
+`sensing.memory.KINDS`, e.g. `memory = ["lost_side", "last_seen", "odometry"]` in a grid)
+makes a point that seed's row of experiments.table1's memory table, run alone: the memory
+scene is built per point (odometry fits its model from the seed), so its programs are
+compiled per point and served by the persistent cache where they repeat.
 """
 
 from __future__ import annotations
@@ -67,6 +71,7 @@ from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.methods import method2 as m2
 from sensorseg_jax.params import ParamError, check_batch_size
 from sensorseg_jax.scenes import make_scene, scene_names
+from sensorseg_jax.sensing import memory as MEM
 from sensorseg_jax.sweeps import OK, Experiment, load_grid, run_sweep
 from sensorseg_jax.sweeps.batching import (
     batch_size,
@@ -95,6 +100,9 @@ class Table1SweepConfig:
     fixed_length: M.Method1Config = T1.Table1Config().fixed_length
     previous_work: QL.QConfig = T1.Table1Config().previous_work
     method2: m2.Method2Config = m2.Method2Config()
+    # Memory in the sensor vector (sensing.memory.KINDS): a point under another kind is that
+    # seed's row of experiments.table1's memory table (`--memory KIND`), run alone.
+    memory: str = "lost_side"
 
     @staticmethod
     def smoke() -> "Table1SweepConfig":
@@ -127,6 +135,12 @@ class Table1SweepConfig:
             raise ParamError(f"scene={self.scene!r} must be one of {scene_names()}")
         check_batch_size("trials", self.trials)
         check_batch_size("val_trials", self.val_trials)
+        if self.memory not in MEM.KINDS:
+            raise ParamError(f"memory={self.memory!r} must be one of {MEM.KINDS}")
+        if self.memory != "lost_side" and self.method == "method2":
+            raise ParamError(
+                f"memory={self.memory!r} with method2: use experiments.method2_multiseed --memory"
+            )
         sub = getattr(self, self.method)
         if hasattr(sub, "validate"):
             sub.validate()
@@ -244,10 +258,14 @@ class Table1Sweep(Experiment):
             out["eval_epsilon"] = c.eval_epsilon
         if c.method == "previous_work":
             out["val_trials"] = c.val_trials
+        if c.memory != "lost_side":  # (absent without memory: earlier records keep their keys)
+            out["memory"] = c.memory
         return out
 
     def batch_key(self, c: Table1SweepConfig):
         """Points that differ only in leaves (the method's floats, the world's params) batch."""
+        if c.memory != "lost_side":
+            return None  # a memory row runs alone, as experiments.table1 runs it
         world = structure(_world(c.scene, c.world))
         if c.method == "proposed" and not (c.proposed.explore_envs or c.proposed.start_walk_ticks):
             return ("proposed", c.scene, c.trials, structure(c.proposed), world, c.eval_epsilon)
@@ -282,6 +300,8 @@ class Table1Sweep(Experiment):
         ]
 
     def run_one(self, c: Table1SweepConfig, seed: int) -> dict:
+        if c.memory != "lost_side":  # experiments.table1's memory row: its scene, keys, starts
+            return T1._row_compute(c.table1(), seed, c.method, memory=c.memory)
         scene, params = _scene(c.scene, c.world)
         starts = _starts(c.scene, c.trials, seed, c.world)
         key = _key(seed, c.method)

@@ -1,6 +1,7 @@
 """Sweeps: grids, the fault-tolerant store (a real SIGKILL mid-sweep, then a resume),
 failed configs, vmapped batches sharded over two host devices, and a real local Ray runtime."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -535,3 +536,21 @@ def test_method1_batches_split_over_two_host_devices_as_on_one():
     assert outs[0][0] == 1 and outs[1][0] == 2
     assert outs[1][1:] == outs[0][1:] and len(outs[0]) == 4
     assert outs[0][1] != outs[0][2]  # the members are their own points
+
+
+def test_a_memory_point_is_its_own_record_and_runs_alone():
+    """`memory` in a Table 1 sweep: absent from the record key without memory (earlier records
+    keep their keys), part of it with memory, never batched (a memory row runs alone, as
+    experiments.table1 runs it), and an unknown kind is refused by name. Catches the field
+    added to every key (all earlier records recomputed), or a memory point batched with the
+    memoryless ones (it would run without its memory)."""
+    from experiments import sweep as S
+
+    exp = S.Table1Sweep(smoke=True)
+    base = S.Table1SweepConfig.smoke()
+    assert "memory" not in exp.identity(base)
+    with_memory = dataclasses.replace(base, memory="last_seen")
+    assert exp.identity(with_memory)["memory"] == "last_seen"
+    assert exp.batch_key(with_memory) is None and exp.batch_key(base) is not None
+    with pytest.raises(ParamError, match="memory='nosuch'"):
+        dataclasses.replace(base, memory="nosuch").validate()
