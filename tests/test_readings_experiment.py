@@ -133,3 +133,37 @@ def test_readings_smoke_writes_every_alternative_and_resumes(tmp_path):
     R.main(["--smoke", "--out", str(tmp_path), "--no-progress"])  # every part reloads
     again = json.loads((tmp_path / "results.json").read_text())
     assert again["readings"] == json.loads(before)["readings"]
+
+
+def test_sweep_agreement_matches_each_alternative_to_its_grid_point(tmp_path):
+    """`readings --check-sweep`: each alternative is matched with the record of its point in a
+    readings.toml sweep (the defaults with the bare record, walls with `world.walls`), a field
+    that differs is named, and an evaluation-only trial limit is not compared (the sweep's
+    `world.trial_ticks` retrains: another point). Catches a comparison that skips the failures,
+    or one that pairs an alternative with the defaults' record."""
+    row = {"success_rate": 0.3, "num_states": 17, "search_ticks": 10, "failures": {"timeout": 5}}
+    (tmp_path / "records").mkdir()
+    records = [
+        ({"method": "proposed", "trials": 2000}, row),
+        ({"method": "proposed", "trials": 2000, "world.walls": True}, {**row, "failures": {}}),
+        ({"method": "proposed", "trials": 2000, "world.trial_ticks": 250}, row),
+    ]
+    for i, (params, metrics) in enumerate(records):
+        rec = {"status": "ok", "params": params, "metrics": metrics}
+        (tmp_path / "records" / f"{i}.json").write_text(json.dumps(rec))
+    entries = [
+        {"reading": "defaults", "alternative": "defaults", "rows": {"proposed": row}},
+        {"reading": "field boundary", "alternative": "walls", "rows": {"proposed": row}},
+        {
+            "reading": "trial time limit",
+            "alternative": "250 ticks (evaluation)",
+            "rows": {"proposed": row},
+        },
+    ]
+    lines, differ = R.sweep_agreement(entries, tmp_path)
+    assert [(x["alternative"], x["differs"]) for x in lines] == [
+        ("defaults", []),
+        ("walls", ["failures"]),
+    ]
+    assert differ == 1
+    assert "1 differ" in R.agreement_markdown(lines, differ, tmp_path)
