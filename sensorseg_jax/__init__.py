@@ -12,6 +12,7 @@ no method, learner or plotting code:
     Method1Config       methods.method1.Method1Config     method 1's budget and readings
     build_method1       methods.method1.build             method 1, stage by stage
     make_build_method1  methods.method1.make_build        the same, one jittable function
+    build_method1_batch methods.method1.build_batch       the same for a stacked batch of points
     method1_summary     methods.method1.summary           states, stages, coverage, ticks
     run_trials          learning.evaluation.run_trials    final states of every trial
     evaluate            learning.evaluation.evaluate      success rate, CI, failures
@@ -102,6 +103,16 @@ def make_build_method1(scene, params, config):
     return method1.make_build(scene, params, config)
 
 
+def build_method1_batch(scene, params, config, keys):
+    """`build_method1` for a batch of points stacked on a leading axis (`params` prepared with
+    `scene.prepare` then stacked, `config`'s array fields, `keys`): `build`'s loop of stages,
+    each stage one vmapped call over the batch. Far faster than `vmap` of `make_build_method1`
+    (which scans every stage over every slot); the sweeps run on it."""
+    from sensorseg_jax.methods import method1
+
+    return method1.build_batch(scene, params, config, keys)
+
+
 def method1_summary(scene, config, built) -> dict:
     """Plain-Python facts of a built method 1: `num_states` (slots in use), `states_per_stage`,
     `coverage` (share of observed start vectors inside a state), `search_ticks` (33 ms ticks
@@ -150,6 +161,7 @@ __all__ = [
     "Method1Config",
     "build_method1",
     "make_build_method1",
+    "build_method1_batch",
     "method1_summary",
     "run_trials",
     "evaluate",
