@@ -987,6 +987,8 @@ def _batch_programs(scene: Scene, config: Method1Config):
     scene and config structure: a sweep's next batch runs on the compiled ones."""
     key = (scene, jax.tree.structure(config))
     if key not in _BATCH_PROGRAMS:
+        if len(_BATCH_PROGRAMS) >= 16:  # a long sweep over many scenes keeps no stale ones
+            _BATCH_PROGRAMS.clear()
 
         def lost(p, c, ells, k, size):
             fn = lambda p, c, e, k: make_lost_actions(scene, p, c)(E.compact(e, size), k)  # noqa: E731
@@ -1007,7 +1009,9 @@ def build_batch(scene: Scene, params, config: Method1Config, keys) -> Method1Res
     The same host loop of stages as `build`, each stage one vmapped call over the whole batch
     at the largest member's compact size, until every member has finished. Each program
     compiles once per batch structure; a member that finishes early only idles (a finished
-    stage is a no-op), and each member gets exactly the states `build` gives it alone."""
+    stage is a no-op). Each member gets the states `build` gives it alone: the same slots,
+    stages, transitions and ticks, the same means and covariances to rounding (the vmapped
+    fit's whitening can differ in the last bit; tests/test_method1.py)."""
     if config.explore_envs or config.start_walk_ticks:
         raise ParamError(
             "build_batch supports reset starts only (explore_envs=0, start_walk_ticks=0); "
