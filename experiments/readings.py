@@ -208,9 +208,9 @@ def sweep_agreement(entries: list[dict], sweep_dir: Path) -> tuple[list[dict], i
         records[(rec["params"]["method"], tuple(sorted(over.items())))] = rec["metrics"]
     lines, differ = [], 0
     for e in entries:
-        point = SWEEP_POINTS.get((e["reading"], e["alternative"]), "none")
-        if point == "none":
-            continue
+        if (e["reading"], e["alternative"]) not in SWEEP_POINTS:
+            continue  # (an evaluation-only trial limit: no grid point is the same)
+        point = SWEEP_POINTS[e["reading"], e["alternative"]]
         over = () if point is None else (point,)
         for method, row in e["rows"].items():
             rec = records.get((method, over))

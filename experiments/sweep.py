@@ -162,7 +162,7 @@ def _scene(name: str, world: T1.WorldReadings = T1.WorldReadings()):
 
 @functools.lru_cache(maxsize=None)
 def _starts(scene_name: str, trials: int, seed: int, world: T1.WorldReadings = T1.WorldReadings()):
-    scene, _ = _scene(scene_name, world)
+    scene = _scene_of(scene_name)
     return world.starts(scene, trials, seed)
 
 
@@ -187,7 +187,7 @@ def _method1_eval(scene_name: str, world_structure, eval_epsilon):
     """The batched evaluation of built method 1 policies (one compile per batch structure)."""
     key = ("proposed", scene_name, world_structure, eval_epsilon)
     if key not in _BATCHED:
-        scene, _ = _scene(scene_name)
+        scene = _scene_of(scene_name)
 
         def one(params, policy, starts):
             final = ev.run_trials(
@@ -203,7 +203,7 @@ def _method1_batch(scene_name: str, configs, params, world, keys, starts, eval_e
     """Method 1 built for every point of a batch (`method1.build_batch`: each stage one vmapped
     call), then each point's compacted policy evaluated on its own starts. With several local
     devices the batch is padded and split over them, and every jitted stage follows its inputs."""
-    scene, _ = _scene(scene_name)
+    scene = _scene_of(scene_name)
     n = batch_size(keys)
     if len(jax.local_devices()) > 1:
         configs, params, keys, starts = shard_batch((configs, params, keys, starts))
@@ -217,7 +217,7 @@ def _method1_batch(scene_name: str, configs, params, world, keys, starts, eval_e
 def _method2_batched(scene_name: str, config: m2.Method2Config, world_structure):
     key = ("method2", scene_name, structure(config), world_structure)
     if key not in _BATCHED:
-        scene, _ = _scene(scene_name)
+        scene = _scene_of(scene_name)
 
         def one(cfg, params, k, starts):
             learner, metrics = m2.make_trainer(config, scene, params).train(k, cfg)
@@ -327,7 +327,7 @@ class Table1Sweep(Experiment):
 
     @staticmethod
     def _method1_metrics(scene_name, cfg, res, event, t) -> dict:
-        scene, _ = _scene(scene_name)
+        scene = _scene_of(scene_name)
         s = M.summary(scene, cfg, res)
         return {
             **_eval_summary(event, t),

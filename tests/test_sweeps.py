@@ -453,22 +453,15 @@ def test_a_world_sweep_compiles_once_per_batch_structure():
     from sensorseg_jax.timing import PhaseTimer
 
     base = S.Table1SweepConfig.smoke()
-    base = base.__class__(
-        **{
-            **{f: getattr(base, f) for f in base.__dataclass_fields__},
-            "scene": "gridworld",
-            "trials": 64,
-            "proposed": base.proposed.replace(
-                rollouts_per_stage=4096, coverage_samples=512, lost_rollouts=256
-            ),
-        }
+    base = dataclasses.replace(
+        base,
+        scene="gridworld",
+        trials=64,
+        proposed=base.proposed.replace(
+            rollouts_per_stage=4096, coverage_samples=512, lost_rollouts=256
+        ),
     )
-    point = lambda ticks: base.__class__(  # noqa: E731
-        **{
-            **{f: getattr(base, f) for f in base.__dataclass_fields__},
-            "world": T1.WorldReadings(trial_ticks=ticks),
-        }
-    )
+    point = lambda ticks: dataclasses.replace(base, world=T1.WorldReadings(trial_ticks=ticks))  # noqa: E731
     exp = S.Table1Sweep(smoke=True)
     first = [point(300), point(900)]
     assert exp.batch_key(first[0]) == exp.batch_key(first[1])
@@ -511,15 +504,14 @@ def test_summary_plot_takes_a_categorical_axis(tmp_path):
 
 METHOD1_SHARD_SCRIPT = textwrap.dedent(
     """
-    import json, jax
+    import dataclasses, json, jax
     import sensorseg_jax
     from experiments import sweep as S
     from experiments import table1 as T1
     base = S.Table1SweepConfig.smoke()
-    F = base.__dataclass_fields__
     small = base.proposed.replace(rollouts_per_stage=4096, coverage_samples=512, lost_rollouts=256)
-    point = lambda t: base.__class__(**{**{f: getattr(base, f) for f in F}, "scene": "gridworld",
-        "trials": 64, "proposed": small, "world": T1.WorldReadings(trial_ticks=t)})
+    point = lambda t: dataclasses.replace(base, scene="gridworld", trials=64, proposed=small,
+                                          world=T1.WorldReadings(trial_ticks=t))
     rows = S.Table1Sweep(smoke=True).run_batch([point(20), point(300), point(900)], [0, 1, 2])
     print(json.dumps([len(jax.local_devices())]
                      + [[r["success_rate"], r["num_states"], r["search_ticks"]] for r in rows]))

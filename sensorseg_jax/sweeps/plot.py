@@ -16,6 +16,11 @@ def is_numeric(values) -> bool:
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
 
 
+def axis_order(values) -> list:
+    """The x values in plotting order: numbers ascending, categories by name."""
+    return sorted(values, key=None if is_numeric(values) else str)
+
+
 def aggregate(rows: list[dict], x: str, metric: str, by: tuple[str, ...] = ()):
     """{by-values: (xs, mean, std, n, [(x, value) per seed])} over status-ok rows; numeric xs
     sorted, categorical ones (names, switches) by name."""
@@ -27,7 +32,7 @@ def aggregate(rows: list[dict], x: str, metric: str, by: tuple[str, ...] = ()):
         groups[tuple(r.get(b) for b in by)][r[x]].append(float(v))
     out = {}
     for g, per_x in groups.items():
-        xs = sorted(per_x, key=None if is_numeric(per_x) else str)
+        xs = axis_order(per_x)
         vals = [np.asarray(per_x[k]) for k in xs]
         out[g] = (
             xs,
@@ -62,9 +67,8 @@ def summary_plot(
         fixed = {k: v for k, v in params.items() if k not in swept and k in _block_keys(records, b)}
         label = ", ".join(f"{k}={v}" for k, v in fixed.items())
         block_rows = [r for r in rows if r["block"] == b]
-        values = {r[x] for r in block_rows if x in r}
+        values = axis_order({r[x] for r in block_rows if x in r})
         numeric = is_numeric(values)
-        values = sorted(values, key=None if numeric else str)
         at = (lambda v: v) if numeric else values.index  # noqa: E731
         for j, (metric, ylabel) in enumerate(metrics.items()):
             ax = axes[i, j]
