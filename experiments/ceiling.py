@@ -16,6 +16,9 @@ robot_out, timeout and its kinds timeout_loop / timeout_stuck / timeout_other):
                           (`methods.fine_grid`, `--levels` levels per feature at quantiles
                           of the features over fresh starts), `--q-budget` ticks at most
   repeat_forward          the floor: drive straight ahead every tick
+  fine_grid_q_odometry    fine_grid_q on the odometry memory's vector (the memory table's kind):
+                          a lost object's cell is its remembered features, cut at their own
+                          quantiles (`--lost-levels`), the tabular cap for that memory
 A weak method sits far below the rungs above it; a hard world brings the oracle down too.
 Each finished rung is saved under DIR/rungs/ at once; a rerun with the same settings
 reuses it (so a killed run resumes), `--fresh` recomputes everything.
@@ -41,6 +44,7 @@ from sensorseg_jax.learning.policy import RepeatPrimitive
 from sensorseg_jax.methods import fine_grid as FG
 from sensorseg_jax.params import ParamError, widened
 from sensorseg_jax.results import load_or_run
+from sensorseg_jax.rollouts import walked_starts
 from sensorseg_jax.scenes import make_scene
 
 CEILING_SCENES = ("paper",)  # scenes whose world and kinematics the controllers know
@@ -54,12 +58,15 @@ RUNGS = (
     "law_dead_reckoned",
     "fine_grid_q",
     "repeat_forward",
+    "fine_grid_q_odometry",  # last: the other rungs keep their keys (rung_key)
 )
 # The memory rungs (issue 23): the decision law on a memory kind's sensor vector, with its push
 # phase: a lost object's picture is read from its remembered features, through a camera without
 # image edges (`ObservationController(memory=False, keep_push=True, memory_camera=...)`).
 # Nothing of the scene's kinematics, but for dead_reckoned, the upper rung.
 MEMORY_RUNGS = {f"law_{k}": k for k in ("last_seen", "efference", "odometry", "dead_reckoned")}
+# The tabular rung on a memory: the fine grid with the remembered features' own cells.
+GRID_MEMORY_RUNGS = {"fine_grid_q_odometry": "odometry"}
 TAXONOMY = ("goal", "ball_out", "robot_out", "timeout_loop", "timeout_stuck", "timeout_other")
 # Table 1 of the paper, drawn as reference lines (success from 5000 trials).
 PAPER_TABLE1 = {"previous work (3^5 grid + Q)": 0.774, "proposed (method 1)": 0.833}
@@ -75,6 +82,8 @@ MEMORY = {
     },
     "fine_grid_q": "the state it holds its primitive in (hold until the state changes)",
     "repeat_forward": "none",
+    "fine_grid_q_odometry": "the odometry memory (sensing.memory) in its lost cells, and the "
+    "state it holds its primitive in",
 }
 
 
@@ -85,6 +94,10 @@ class CeilingConfig:
     val_trials: int = 1000
     levels: int = 6  # fine grid: levels per feature
     quantile_starts: int = 16384  # fresh starts whose features give the cut points
+    # fine_grid_q_odometry: lost levels per feature, over the remembered features of starts
+    # walked 0..memory_walk_ticks ticks by a random primitive (as method 1's lost views)
+    lost_levels: int = 4
+    memory_walk_ticks: int = 60
     law: C.LawConfig = C.LawConfig()
     # Q-learning on the fine grid: Table 1's previous_work settings, a 150M-tick cap and an
     # earlier stop when validation success stalls (QConfig's rule).
@@ -108,6 +121,7 @@ class CeilingConfig:
             trials=trials,
             val_trials=100,
             levels=4,
+            lost_levels=2,
             quantile_starts=1024,
             fine_grid_q=q,
         )
@@ -175,10 +189,17 @@ def rung_result(name, summary, wall, **extra):
     }
 
 
-def run_fine_grid_q(scene, params, cfg: CeilingConfig, key, starts, val_starts, seed, progress):
+def run_fine_grid_q(
+    scene, params, cfg: CeilingConfig, key, starts, val_starts, seed, progress, lost_levels=0
+):
+    """Q-learn the fine grid; with `lost_levels` (a memory scene), over walked starts' lost
+    views too."""
     k_cuts, k_train = jax.random.split(key)
-    sample = ev.make_starts(scene, params, cfg.quantile_starts, seed + 2_000_003)
-    grid = FG.FineGrid.from_quantiles(sample.obs.x, sample.obs.visible, cfg.levels)
+    if lost_levels:
+        sample, _ = walked_starts(scene, params, k_cuts, cfg.quantile_starts, cfg.memory_walk_ticks)
+    else:
+        sample = ev.make_starts(scene, params, cfg.quantile_starts, seed + 2_000_003)
+    grid = FG.FineGrid.from_quantiles(sample.obs.x, sample.obs.visible, cfg.levels, lost_levels)
     policy_of = lambda q: FG.FineGridQPolicy(grid=grid, q=q)  # noqa: E731
     validate = lambda pol: ev.evaluate(scene, params, val_starts, pol)["success_rate"]  # noqa: E731
     q, log = QL.train(
@@ -198,6 +219,11 @@ def run_fine_grid_q(scene, params, cfg: CeilingConfig, key, starts, val_starts, 
         "num_observed_states": grid.num_observed_states,
         "levels": cfg.levels,
         "cuts": np.asarray(grid.cuts).tolist(),
+        **(
+            {"lost_levels": lost_levels, "lost_cuts": np.asarray(grid.lost_cuts).tolist()}
+            if lost_levels
+            else {}
+        ),
         "search_ticks": log["search_ticks"],
         "learning": log,
     }
@@ -240,6 +266,22 @@ def rung_summary(
         ), {}
     if name == "fine_grid_q":
         return run_fine_grid_q(scene, params, cfg, key, starts, val_starts(), seed, progress)
+    if name in GRID_MEMORY_RUNGS:
+        from experiments.table1 import with_row_memory
+
+        mem = with_row_memory(scene, params, GRID_MEMORY_RUNGS[name], seed)
+        summary, extra = run_fine_grid_q(
+            mem,
+            params,
+            cfg,
+            key,
+            ev.make_starts(mem, params, cfg.trials, seed),
+            ev.make_starts(mem, params, cfg.val_trials, seed + 1_000_003),
+            seed,
+            progress,
+            cfg.lost_levels,
+        )
+        return summary, {**extra, "memory_fit_ticks": mem.memory_ticks}
     raise ParamError(f"unknown rung {name!r}; rungs are {', '.join(RUNGS)}")
 
 
@@ -388,6 +430,12 @@ def main(argv=None):
         help="fine grid: levels per feature (default 6; 4 with --smoke)",
     )
     parser.add_argument(
+        "--lost-levels",
+        type=levels_type,
+        default=None,
+        help="fine_grid_q_odometry: levels per remembered feature of a lost object (default 4)",
+    )
+    parser.add_argument(
         "--q-budget",
         type=positive_int,
         default=None,
@@ -420,6 +468,8 @@ def main(argv=None):
         cfg = dataclasses.replace(cfg, trials=args.trials)
     if args.levels is not None:
         cfg = dataclasses.replace(cfg, levels=args.levels)
+    if args.lost_levels is not None:
+        cfg = dataclasses.replace(cfg, lost_levels=args.lost_levels)
     if args.q_budget is not None:
         cfg = dataclasses.replace(
             cfg, fine_grid_q=cfg.fine_grid_q.replace(budget_ticks=args.q_budget)

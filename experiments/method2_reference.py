@@ -138,6 +138,7 @@ def one_seed(args, scene, params, cfg, trainer, seed: int, starts, val) -> dict:
     part = lambda q: PartitionQPolicy(states=frozen, q=q)  # noqa: E731
     classify = lambda o: frozen.state_of(o)[0]  # noqa: E731
     th = G.GridThresholds.thirds()
+    bins = scene.memory_kind != "lost_side"  # memory: the designer's bins of it, as Table 1's
     common = dict(seed=seed, val=val, starts=starts)
     row = {
         "seed": seed,
@@ -174,9 +175,9 @@ def one_seed(args, scene, params, cfg, trainer, seed: int, starts, val) -> dict:
         "hand_grid": tabular(
             scene,
             params,
-            lambda o: G.grid_state(th, o),
-            G.NUM_STATES,
-            lambda q: G.GridQPolicy(thresholds=th, q=q),
+            lambda o: G.grid_state(th, o, bins),
+            G.NUM_MEMORY_STATES if bins else G.NUM_STATES,
+            lambda q: G.GridQPolicy(thresholds=th, q=q, memory_bins=bins),
             budget,
             max_action_ticks=QL.QConfig.max_action_ticks,
             **common,
@@ -184,6 +185,7 @@ def one_seed(args, scene, params, cfg, trainer, seed: int, starts, val) -> dict:
     }
     row["method2_partition"]["num_states"] = row["method2_partition_long"]["num_states"] = nr
     row["hand_grid"]["num_states"] = G.NUM_OBSERVED_STATES
+    row["hand_grid"]["memory_bins"] = bins
     return row
 
 
@@ -218,7 +220,9 @@ def markdown(rows, fov, law=None) -> str:
         "one every eighth of the budget).",
         "",
         "| seed | states | budget (ticks) | method 2 (its own Q) | its partition, Q-learned, same budget "
-        "| its partition, long budget | hand grid (243 states), same budget |",
+        "| its partition, long budget | hand grid (243 states"
+        + (" + memory bins" if rows and rows[0]["hand_grid"].get("memory_bins") else "")
+        + "), same budget |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -290,7 +294,9 @@ def main(argv=None) -> dict:
         scene, params, args.val_trials, args.seed + 1_000_003
     )  # as experiments.table1
     rows = [one_seed(args, scene, params, cfg, trainer, s, starts, val) for s in args.seeds]
-    law = laws(scene, params, starts)
+    # The laws read the paper scene's own features; under a memory, its rungs are the ceiling's
+    # (`python -m experiments.ceiling --param camera.fov_deg=65`: law_odometry, ...).
+    law = laws(scene, params, starts) if args.memory == "lost_side" else None
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "reference.md").write_text(markdown(rows, args.fov, law))
     payload = {

@@ -162,3 +162,31 @@ def test_fine_grid_states():
     ]
     assert len(set(lost)) == 4 and not set(lost) & set(states.tolist())
     assert max(lost) < grid.num_states
+
+
+def test_fine_grid_lost_cells_follow_the_remembered_features():
+    """With lost levels, a lost object's cell is its remembered features' own cell, cut at the
+    quantiles of the lost rows only; in-view cells and the plain grid are unchanged.
+    Mutation caught: the lost cuts taken over the in-view rows (`~visible` -> `visible`), which
+    puts every remembered ball (x2 beyond the image edge) in one lost cell."""
+    rng = np.random.default_rng(1)
+    n = 20000
+    x = rng.uniform([0, -256, 0, -256, -1.0], [270, 256, 480, 256, 1.0], (n, 5))
+    visible = rng.random((n, 2)) < 0.5
+    x[~visible[:, 0], 1] = rng.uniform(-1000, -300, (~visible[:, 0]).sum())  # past the edge
+    plain = FG.FineGrid.from_quantiles(x, visible, levels=3)
+    grid = FG.FineGrid.from_quantiles(x, visible, levels=3, lost_levels=3)
+    np.testing.assert_array_equal(np.asarray(grid.cuts), np.asarray(plain.cuts))
+    assert grid.num_states == (9 + 9) * (27 + 27) and plain.lost_levels == 0
+    lost_x2 = np.asarray(grid.lost_cuts)[1]
+    assert np.all(lost_x2 < -300) and lost_x2[0] < lost_x2[1]  # cuts among the remembered values
+    states = np.asarray(
+        jax.vmap(lambda xx, v: FG.fine_state(grid, Obs(xx, v, jnp.array([-1, -1]))))(
+            jnp.asarray(x, jnp.float32), jnp.asarray(visible)
+        )
+    )
+    ball = states // grid.goal_cells
+    assert set(np.unique(ball[visible[:, 0]])) == set(range(9))
+    assert set(np.unique(ball[~visible[:, 0]])) == set(range(9, 18))  # all 9 lost ball cells
+    with pytest.raises(Exception, match="lost_levels=1"):
+        FG.FineGrid.from_quantiles(x, visible, levels=3, lost_levels=1)
