@@ -129,6 +129,33 @@ def _two_piece_region(noise=0.0):
     return data, jnp.arange(80) >= 40
 
 
+def test_fit_observed_keeps_remembered_data_out_of_the_split_test():
+    """Under a memory, remembered vectors change by the memory's own linear model. With
+    `SplitRule.fit_observed`, only the data with every object in view are fitted and counted,
+    so a region whose seen data follow two laws still splits however many perfectly linear
+    remembered data it holds; by default (the paper's) those data dilute the variance below the
+    threshold. Mutation caught: `fit_models` ignoring `observed_only` (counting every datum)."""
+    seen, second = _two_piece_region()
+    one = lm.fit_models(seen, 4, 2, ridge=1e-9)  # the odometry memory is such a global fit
+    v_seen = float(one.var[0, 0])
+    lin = _linear_data(jax.random.PRNGKey(4), 800, one.A[0, 0], one.b[0, 0], spread=1.0)
+    lin = lin.replace(observed=jnp.zeros(800, bool))  # remembered: moved by that model
+    data = jax.tree.map(lambda a, c: jnp.concatenate([a, c]) if a.ndim else a, seen, lin)
+    every = lm.fit_models(data, 4, 2, ridge=1e-9)
+    only = lm.fit_models(data, 4, 2, ridge=1e-9, observed_only=True)
+    assert float(every.n[0, 0]) == 880 and float(only.n[0, 0]) == 80
+    np.testing.assert_allclose(float(only.var[0, 0]), v_seen, rtol=1e-3)
+    assert float(every.var[0, 0]) < v_seen / 5
+    rule = lm.SplitRule(
+        min_split_data=10, min_child_data=5, ridge=1e-9, policy_b=False, var_threshold=v_seen / 2
+    )
+    for fit_observed, regions in ((False, 1), (True, 2)):
+        _, nr, _, _, _ = lm.segment(
+            data, 1, rule.replace(fit_observed=fit_observed), region_capacity=4, num_primitives=2
+        )
+        assert int(nr) >= regions if fit_observed else int(nr) == regions
+
+
 def test_split_happens_exactly_when_the_residual_variance_crosses_the_threshold():
     data, second = _two_piece_region()
     rule = lm.SplitRule(min_split_data=10, min_child_data=5, ridge=1e-9, policy_b=False)

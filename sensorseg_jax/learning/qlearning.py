@@ -229,8 +229,8 @@ def train(
 
     easy = easiness if config.easy_ticks else None
     made = lambda p: make_chunk(scene, p, classify, num_states, config, easy)  # noqa: E731
-    carry = jit_over_params(scene, params, lambda p, k: made(p)[0](k))(key)
-    chunk = jit_over_params(scene, params, lambda p, c, share: made(p)[1](c, share))
+    carry = jit_over_params(scene, params, lambda p, k: made(p)[0](k), "q_init")(key)
+    chunk = jit_over_params(scene, params, lambda p, c, share: made(p)[1](c, share), "q_chunk")
     ticks_per_chunk = config.num_envs * config.chunk_ticks
     chunks_per_eval = max(1, config.eval_every_ticks // ticks_per_chunk)
     max_chunks = max(1, config.budget_ticks // ticks_per_chunk)

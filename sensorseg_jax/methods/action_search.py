@@ -51,7 +51,7 @@ def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: i
 
         return jax.vmap(one)(jnp.arange(num_primitives))
 
-    return jit_over_params(scene, params, score)
+    return jit_over_params(scene, params, score, "action_scores")
 
 
 def search_actions(

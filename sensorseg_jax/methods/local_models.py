@@ -175,7 +175,12 @@ def data_weights(data: DataSet, weight_cap):
 
 
 def fit_models(
-    data: DataSet, num_regions: int, num_primitives: int, ridge=1e-3, weight_cap=5.0
+    data: DataSet,
+    num_regions: int,
+    num_primitives: int,
+    ridge=1e-3,
+    weight_cap=5.0,
+    observed_only=False,
 ) -> LocalModels:
     """Weighted least squares of sdot on [s, 1] for every (region, primitive) at once.
 
@@ -184,11 +189,13 @@ def fit_models(
     a usable prediction for Eq. (3). Unbiased residual variance:
     var = (sum_i w_i |e_i|^2 / sum_i w_i) * n / (n - p), p = d + 1 parameters per
     output, n the number of data; 0 when n <= p (the model is not over-determined).
+    `observed_only`: only the data with every object in view count (weight and n).
     """
     R, M = num_regions, num_primitives
     N, d = data.s.shape
     p = d + 1
-    w = data_weights(data, weight_cap)
+    counted = data.valid & (data.observed | ~jnp.asarray(observed_only))
+    w = jnp.where(counted, data_weights(data, weight_cap), 0.0)
     x = _design(data.s)
     xx = w[:, None, None] * x[:, :, None] * x[:, None, :]
     xy = w[:, None, None] * x[:, :, None] * data.sdot[:, None, :]
@@ -203,7 +210,7 @@ def fit_models(
     resid = data.sdot - jnp.einsum("np,npd->nd", x, theta[jnp.minimum(seg, R * M - 1)])
     sse = jax.ops.segment_sum(w * jnp.sum(resid**2, -1), seg, R * M + 1)[:-1]
     sw = jax.ops.segment_sum(w, seg, R * M + 1)[:-1]
-    n = jax.ops.segment_sum(data.valid.astype(jnp.float32), seg, R * M + 1)[:-1]
+    n = jax.ops.segment_sum(counted.astype(jnp.float32), seg, R * M + 1)[:-1]
     var = jnp.where(n > p, sse / jnp.maximum(sw, 1e-12) * n / jnp.maximum(n - p, 1.0), 0.0)
     theta = theta.reshape(R, M, p, d)
     return LocalModels(
@@ -271,6 +278,10 @@ class SplitRule:
     policy_b: bool = True  # use policy B at all
     ridge: float = 1e-3
     weight_cap: float = 5.0
+    # Fit the models to the data with every object in view only. Under a memory, a remembered
+    # object's change is the memory's own model, not a measurement: those data would dilute
+    # policy A's residual test towards 0 (issue 24). False: every datum (the paper's).
+    fit_observed: bool = False
 
 
 @pytree_dataclass
@@ -325,7 +336,7 @@ def segment(
     R, M = region_capacity, num_primitives
 
     def fit(d):
-        return fit_models(d, R, M, rule.ridge, rule.weight_cap)
+        return fit_models(d, R, M, rule.ridge, rule.weight_cap, rule.fit_observed)
 
     def scores(d, models, nr, refused):
         blocked = (refused > 0) & (models.n < refused + rule.min_child_data)

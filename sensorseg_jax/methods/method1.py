@@ -892,21 +892,23 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
     cover_x = (
         coverage_sample(scene, params, config, k_cover)
         if config.start_walk_ticks
-        else jit_over_params(scene, params, lambda p, k: coverage_sample(scene, p, config, k))(
-            k_cover
-        )
+        else jit_over_params(
+            scene, params, lambda p, k: coverage_sample(scene, p, config, k), "coverage_sample"
+        )(k_cover)
     )
     bs = init_build(scene, config)
     data, explore_ticks = None, 0
     if config.explore_envs:
         data, explore_ticks = jit_over_params(
-            scene, params, lambda p, k: collect_transitions(scene, p, config, k)
+            scene, params, lambda p, k: collect_transitions(scene, p, config, k), "explore"
         )(k_explore)
         stage = jit_over_params(
-            scene, params, lambda p, *a: make_transition_stage(scene, p, config)(*a)
+            scene, params, lambda p, *a: make_transition_stage(scene, p, config)(*a), "stage"
         )
     else:
-        stage = jit_over_params(scene, params, lambda p, *a: make_stage(scene, p, config)(*a))
+        stage = jit_over_params(
+            scene, params, lambda p, *a: make_stage(scene, p, config)(*a), "stage"
+        )
     bar = tqdm(
         total=config.max_stages,
         desc=f"method 1 ({config.action_ticks}-tick actions)",
@@ -928,7 +930,7 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
             break
     bar.close()
     lost_out = jit_over_params(
-        scene, params, lambda p, *a: make_lost_actions(scene, p, config)(*a)
+        scene, params, lambda p, *a: make_lost_actions(scene, p, config)(*a), "lost_actions"
     )(E.compact(bs.ells, E.compact_size(bs.ells)), k_lost)
     return _finish(scene, config, bs, lost_out, explore_ticks)
 

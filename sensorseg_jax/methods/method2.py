@@ -353,7 +353,9 @@ def init_learner(config: Method2Config, dim: int, num_primitives: int) -> Learne
     return Learner(
         data=data,
         num_regions=jnp.int32(1),
-        models=lm.fit_models(data, R, M, config.split.ridge, config.split.weight_cap),
+        models=lm.fit_models(
+            data, R, M, config.split.ridge, config.split.weight_cap, config.split.fit_observed
+        ),
         targets=jnp.zeros((R, dim)),
         target_ok=jnp.zeros(R, bool),
         goal_view=jnp.zeros(dim),

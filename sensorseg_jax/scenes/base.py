@@ -87,11 +87,19 @@ class Scene:
         return jax.vmap(lambda s, a: self.step(s, a, params))(states, primitives)
 
 
-def jit_over_params(scene: Scene, params, fn):
+def jit_over_params(scene: Scene, params, fn, name: str | None = None):
     """`jax.jit(fn)` called as `call(*args) -> fn(params, *args)`, with the params passed traced
     (`scene.prepare`d) rather than closed over: every value of the world's params compiles the
     same program, so a sweep over them compiles once (and the persistent cache serves the next
-    process), with the same bits as the params closed over."""
+    process), with the same bits as the params closed over. `name` names the program in compile
+    logs (`JAX_LOG_COMPILES=1`) and profiles, where a lambda would read `jit(<lambda>)`."""
+    if name is not None:
+        inner = fn
+
+        def fn(*args):
+            return inner(*args)
+
+        fn.__name__ = fn.__qualname__ = name
     jitted = jax.jit(fn)
     prepared = scene.prepare(params)
     return lambda *args: jitted(prepared, *args)
