@@ -50,8 +50,10 @@ from sensorseg_jax.scenes import make_scene
 DEFAULT_VIEWS = (36.0, 90.0, 150.0)
 SCENE = "paper"  # the ladder's controllers know this scene's world; the camera model is its own
 # fine_grid_q (tabular Q on the 6^5 grid, up to 150M ticks) is behind --fine-grid: it cost 536 s at 36 deg
-# (2000 trials, one core shared with other jobs), against 9-40 s for each of the other rungs.
-DEFAULT_RUNGS = tuple(r for r in CL.RUNGS if r != "fine_grid_q")
+# (2000 trials, one core shared with other jobs), against 9-40 s for each of the other rungs. The
+# tabular rung on the odometry memory (issue 23) is the memory table's; `--rungs` can name it.
+FINE_GRID_RUNGS = ("fine_grid_q", "fine_grid_q_odometry")
+DEFAULT_RUNGS = tuple(r for r in CL.RUNGS if r not in FINE_GRID_RUNGS)
 TAXONOMY = (
     "goal",
     "ball_out",
@@ -368,7 +370,7 @@ def main(argv=None):
         "--rungs",
         type=rungs_type,
         default=DEFAULT_RUNGS,
-        help="comma-separated ceiling-ladder rungs, or 'none' (default: all but fine_grid_q)",
+        help="comma-separated ceiling-ladder rungs, or 'none' (default: all but the fine grids)",
     )
     parser.add_argument(
         "--fine-grid",

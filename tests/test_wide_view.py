@@ -132,7 +132,9 @@ def test_views_type_and_rows_type():
     with pytest.raises(argparse.ArgumentTypeError, match="nosuch"):
         W.rows_type("proposed,nosuch")
     assert W.rungs_type("none") == ()
-    assert "fine_grid_q" not in W.DEFAULT_RUNGS and set(W.DEFAULT_RUNGS) < set(CL.RUNGS)
+    assert not set(W.FINE_GRID_RUNGS) & set(W.DEFAULT_RUNGS) and set(W.DEFAULT_RUNGS) < set(
+        CL.RUNGS
+    )
 
 
 def test_a_row_cell_is_keyed_without_the_other_rows_sections():
@@ -203,12 +205,10 @@ def smoke_run(tmp_path_factory):
 @pytest.mark.slow
 def test_smoke_run_has_every_row_and_rung_and_the_counts_add_up(smoke_run):
     out, _, res = smoke_run
-    names = list(T1.METHODS) + list(CL.RUNGS)  # every row and every rung (--fine-grid)
-    assert (
-        res["views"] == [36.0, 120.0]
-        and res["rows"] == list(T1.METHODS)
-        and res["rungs"] == list(CL.RUNGS)
-    )
+    rungs = [r for r in CL.RUNGS if r != "fine_grid_q_odometry"]  # --fine-grid: all but that one
+    names = list(T1.METHODS) + rungs
+    assert res["views"] == [36.0, 120.0] and res["rows"] == list(T1.METHODS)
+    assert res["rungs"] == rungs
     for key in ("config", "seed", "cells", "starts", "versions", "commit", "total_wall_seconds"):
         assert key in res
     digests = res["starts"]["per_view"]
@@ -242,7 +242,7 @@ def test_smoke_run_has_every_row_and_rung_and_the_counts_add_up(smoke_run):
 def test_a_rerun_reuses_every_cell(smoke_run):
     out, argv, _ = smoke_run
     before = {p: p.read_text() for p in (out / "cells").rglob("*.json")}
-    assert len(before) == 2 * (len(T1.METHODS) + len(CL.RUNGS))
+    assert len(before) == 2 * (len(T1.METHODS) + len(W.DEFAULT_RUNGS) + 1)  # + fine_grid_q
     W.main(argv)
     assert {p: p.read_text() for p in (out / "cells").rglob("*.json")} == before
 
