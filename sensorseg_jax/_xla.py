@@ -118,8 +118,25 @@ def worker_count(workers: int, num_jobs: int) -> int:
     return max(1, min(workers or available_cores(), num_jobs))
 
 
+def _exit_with_parent(parent: int, every: float = 1.0):
+    """End this worker once its parent has died (it is then re-parented). A killed sweep or
+    Table 1 (SIGKILL, which runs no clean-up) otherwise leaves its spawned workers blocked on a
+    queue nobody writes, holding their memory."""
+    import threading
+    import time
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(every)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _init_one_core_worker(counter, jax_cache):
-    """In a fresh worker process, before JAX starts: its own core (one XLA thread), the parent's cache."""
+    """In a fresh worker process, before JAX starts: its own core (one XLA thread), the parent's
+    cache, and an exit when the parent dies."""
+    _exit_with_parent(os.getppid())
     with counter.get_lock():
         index = counter.value
         counter.value += 1

@@ -275,8 +275,26 @@ def _ok_records(out):
     )
 
 
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(c) for c in path.read_text().split()] if path.exists() else []
+
+
+def _running(pid: int) -> bool:
+    """The process exists and is not a zombie (an orphan's reaper may be slow to reap it)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
+    state = next(line for line in status.splitlines() if line.startswith("State:"))
+    return state.split()[1] not in ("Z", "X")
+
+
 @pytest.mark.slow
 def test_killed_sweep_resumes_to_the_uninterrupted_records(tmp_path):
+    """A SIGKILL part-way loses nothing recorded, and the resumed sweep ends with exactly the
+    uninterrupted records; the killed sweep's worker processes end with it. Mutation caught by
+    the last: the workers without `_xla._exit_with_parent` (they stayed, blocked, for good)."""
     grid = tmp_path / "kill.toml"
     grid.write_text(KILL_GRID)
     cache = tmp_path / "xla_cache"
@@ -304,9 +322,19 @@ def test_killed_sweep_resumes_to_the_uninterrupted_records(tmp_path):
     deadline = time.monotonic() + 240
     while not _ok_records(cut) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
+    workers = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    if (
+        Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").exists()
+        and len(os.sched_getaffinity(0)) > 1
+    ):
+        assert workers, "a sweep on several cores runs its points in worker processes"
+    deadline = time.monotonic() + 20
+    while any(map(_running, workers)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(map(_running, workers)), "the killed sweep's workers outlived it"
     done = len(_ok_records(cut))
     assert 0 < done < 6, f"the kill did not land part-way ({done} of 6 records)"
     assert not (cut / "results.json").exists()
