@@ -18,7 +18,7 @@ robot_out, timeout and its kinds timeout_loop / timeout_stuck / timeout_other):
   repeat_forward          the floor: drive straight ahead every tick
   fine_grid_q_odometry    fine_grid_q on the odometry memory's vector (the memory table's kind):
                           a lost object's cell is its remembered features, cut at their own
-                          quantiles (`--lost-levels`), the tabular cap for that memory
+                          quantiles (`--lost-levels`): a table's rung on that memory
 A weak method sits far below the rungs above it; a hard world brings the oracle down too.
 Each finished rung is saved under DIR/rungs/ at once; a rerun with the same settings
 reuses it (so a killed run resumes), `--fresh` recomputes everything.

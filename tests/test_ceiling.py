@@ -11,6 +11,7 @@ from experiments import ceiling
 from sensorseg_jax.learning import controllers as C
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.methods import fine_grid as FG
+from sensorseg_jax.params import ParamError
 from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.sensing.obs import Obs
 
@@ -188,5 +189,5 @@ def test_fine_grid_lost_cells_follow_the_remembered_features():
     ball = states // grid.goal_cells
     assert set(np.unique(ball[visible[:, 0]])) == set(range(9))
     assert set(np.unique(ball[~visible[:, 0]])) == set(range(9, 18))  # all 9 lost ball cells
-    with pytest.raises(Exception, match="lost_levels=1"):
+    with pytest.raises(ParamError, match="lost_levels=1"):
         FG.FineGrid.from_quantiles(x, visible, levels=3, lost_levels=1)

@@ -149,11 +149,12 @@ def test_fit_observed_keeps_remembered_data_out_of_the_split_test():
     rule = lm.SplitRule(
         min_split_data=10, min_child_data=5, ridge=1e-9, policy_b=False, var_threshold=v_seen / 2
     )
-    for fit_observed, regions in ((False, 1), (True, 2)):
-        _, nr, _, _, _ = lm.segment(
-            data, 1, rule.replace(fit_observed=fit_observed), region_capacity=4, num_primitives=2
-        )
-        assert int(nr) >= regions if fit_observed else int(nr) == regions
+
+    def regions(fit_observed):
+        rule_ = rule.replace(fit_observed=fit_observed)
+        return int(lm.segment(data, 1, rule_, region_capacity=4, num_primitives=2)[1])
+
+    assert regions(False) == 1 and regions(True) >= 2
 
 
 def test_split_happens_exactly_when_the_residual_variance_crosses_the_threshold():

@@ -275,9 +275,10 @@ def _ok_records(out):
     )
 
 
-def _children(pid: int) -> list[int]:
+def _children(pid: int) -> list[int] | None:
+    """The child pids of `pid`, or None where /proc does not list them."""
     path = Path(f"/proc/{pid}/task/{pid}/children")
-    return [int(c) for c in path.read_text().split()] if path.exists() else []
+    return [int(c) for c in path.read_text().split()] if path.exists() else None
 
 
 def _running(pid: int) -> bool:
@@ -326,10 +327,9 @@ def test_killed_sweep_resumes_to_the_uninterrupted_records(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
-    if (
-        Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").exists()
-        and len(os.sched_getaffinity(0)) > 1
-    ):
+    if workers is None:
+        workers = []  # no /proc listing here: nothing to check
+    elif len(os.sched_getaffinity(0)) > 1:
         assert workers, "a sweep on several cores runs its points in worker processes"
     deadline = time.monotonic() + 20
     while any(map(_running, workers)) and time.monotonic() < deadline:
