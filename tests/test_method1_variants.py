@@ -7,7 +7,8 @@
 - `with_action` / `action_of` / `decision_states`: the map a search edits (mutation: a lost
   code's index off by one);
 - `search_actions`: never lowers the goals on its own starts, and finds the one primitive
-  that scores (mutation: keeping the worse primitive on a strict gain);
+  that scores (mutation: keeping the worse primitive on a strict gain); its candidates, run
+  side by side, score what each scores alone (mutations: keys per copy, leaves all shared);
 - `Method1QPolicy`: greedy on Q over `state_of`, held until the state changes.
 """
 
@@ -22,6 +23,7 @@ from sensorseg_jax.methods import ellipsoids as E
 from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.params import GridParams, ParamError
 from sensorseg_jax.scenes import make_scene
+from sensorseg_jax.scenes.base import GOAL
 from sensorseg_jax.sensing.obs import Obs
 
 
@@ -197,6 +199,26 @@ def test_search_finds_the_primitive_that_scores_and_never_loses_goals():
     assert log["search_ticks"] > 0 and all(c["goals"][1] > c["goals"][0] for c in log["changes"])
     with pytest.raises(ParamError, match="sweeps=0"):
         AS.SearchConfig(sweeps=0).validate()
+
+
+def test_candidates_side_by_side_score_what_each_scores_alone():
+    """The search runs its A candidates as one flat batch, a policy per trial. Each candidate's
+    goals and ticks must equal its own `run_trials` on the starts, also for a policy that draws
+    random primitives from its keys (mutations caught: every copy of the starts drawing its
+    own keys, i.e. `key_block` ignored; the differing leaves taken as shared)."""
+    from sensorseg_jax.learning.policy import EpsilonPolicy
+
+    base = _one_state_policy(action_ticks=1, switch_on="state_change")
+    pol = EpsilonPolicy(base=base, epsilon=jnp.float32(0.3), num_primitives=GRID.num_primitives)
+    set_action = lambda p, s, a: p.replace(base=p.base.with_action(s, a))  # noqa: E731
+    starts = GRID.reset_batch(jax.random.PRNGKey(4), GRID_PARAMS, 64)
+    score = AS._candidates_fn(GRID, GRID_PARAMS, set_action, GRID.num_primitives)
+    goals, ticks = (np.asarray(a) for a in score(starts, pol, jnp.int32(0)))
+    for a in range(GRID.num_primitives):
+        alone = ev.run_trials(GRID, GRID_PARAMS, starts, set_action(pol, 0, a))
+        assert goals[a] == int(jnp.sum(alone.event == GOAL)), a
+        assert ticks[a] == int(jnp.sum(alone.t)), a
+    assert len(set(goals.tolist())) > 1  # the candidates differ: a shared map would not
 
 
 def test_q_policy_is_greedy_on_its_state_and_holds_until_it_changes():

@@ -81,10 +81,20 @@ def _make_starts_fn(scene: Scene, num_trials: int):
 
 
 def _run_trials_fn(scene: Scene, record: bool):
-    def run(params, starts, policy, key):
-        carry0 = jax.vmap(policy.init)(policy_input(policy, starts))
+    def run(params, starts, policy, key, policy_axes=None, key_block=None):
+        """`policy_axes` (a prefix tree of the policy: 0 or None per leaf) runs a policy per
+        trial, its 0 leaves stacked over the trials (`policies_side_by_side`); `key_block`: the
+        trials are copies of `key_block` starts, each copy drawing that block's keys."""
+        act = jax.vmap(lambda pol, c, obs, k: pol.act(c, obs, k), in_axes=(policy_axes, 0, 0, 0))
+        init = jax.vmap(lambda pol, obs: pol.init(obs), in_axes=(policy_axes, 0))
+        carry0 = init(policy, policy_input(policy, starts))
         n = starts.t.shape[0]
         recent0 = jnp.zeros((n, RECENT_WINDOW) if record else (n, 0), jnp.int8)
+
+        def trial_keys(sub):
+            if key_block is None:
+                return jax.random.split(sub, n)
+            return jnp.concatenate([jax.random.split(sub, key_block)] * (n // key_block))
 
         def cond(c):
             s = c[0]
@@ -93,8 +103,7 @@ def _run_trials_fn(scene: Scene, record: bool):
         def body(c):
             s, pc, k, i, recent = c
             k, sub = jax.random.split(k)
-            keys = jax.random.split(sub, n)
-            prims, pc = jax.vmap(policy.act)(pc, policy_input(policy, s), keys)
+            prims, pc = act(policy, pc, policy_input(policy, s), trial_keys(sub))
             if record:  # running trials write their primitive at slot t % W
                 slot = jnp.where(s.event == RUNNING, s.t % RECENT_WINDOW, RECENT_WINDOW)
                 recent = recent.at[jnp.arange(n), slot].set(prims.astype(jnp.int8), mode="drop")
@@ -107,6 +116,26 @@ def _run_trials_fn(scene: Scene, record: bool):
         return (final, recent) if record else final
 
     return run
+
+
+def policies_side_by_side(policies):
+    """A list of policies of one structure as one policy per trial: the leaves they share (the
+    same array object in every member, e.g. the states' ellipsoids) stay unbatched; the leaves
+    that differ are stacked, each member's repeated over `copies` trials. Returns a function
+    copies -> (policy batch, its `policy_axes`), for `_run_trials_fn`'s run."""
+    leaves = [jax.tree.flatten(p)[0] for p in policies]
+    treedef = jax.tree.structure(policies[0])
+    shared = [all(m[i] is leaves[0][i] for m in leaves) for i in range(len(leaves[0]))]
+
+    def batch(copies: int):
+        stacked = [
+            leaves[0][i] if shared[i] else jnp.repeat(jnp.stack([m[i] for m in leaves]), copies, 0)
+            for i in range(len(shared))
+        ]
+        axes = [None if s else 0 for s in shared]
+        return jax.tree.unflatten(treedef, stacked), jax.tree.unflatten(treedef, axes)
+
+    return batch
 
 
 _JITTED: dict = {}

@@ -41,15 +41,25 @@ class SearchConfig:
 
 
 def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: int):
-    """(starts, policy, state) -> (goals i32[A], ticks i32[A]) of `policy` with `state` set to each a."""
+    """(starts, policy, state) -> (goals i32[A], ticks i32[A]) of `policy` with `state` set to each a.
+
+    The A candidates run as one flat batch of A copies of the starts, a policy per trial
+    (`ev.policies_side_by_side`; each copy draws the keys its starts draw alone): the same
+    trials as a `vmap` over the candidates, 3x faster on CPU, where a while loop under a
+    second `vmap` carries a select over the whole batch every tick."""
     run = ev._run_trials_fn(scene, False)
 
     def score(p, starts, policy, state):
-        def one(a):
-            final = run(p, starts, set_action(policy, state, a), jax.random.PRNGKey(0))
-            return jnp.sum(final.event == GOAL), jnp.sum(final.t)
-
-        return jax.vmap(one)(jnp.arange(num_primitives))
+        n = starts.t.shape[0]
+        candidates = [set_action(policy, state, jnp.int32(a)) for a in range(num_primitives)]
+        policies, axes = ev.policies_side_by_side(candidates)(n)
+        copies = jax.tree.map(lambda x: jnp.concatenate([x] * num_primitives), starts)
+        final = run(p, copies, policies, jax.random.PRNGKey(0), axes, n)
+        per_candidate = lambda a: a.reshape(num_primitives, n)  # noqa: E731
+        return (
+            jnp.sum(per_candidate(final.event == GOAL), axis=1),
+            jnp.sum(per_candidate(final.t), axis=1),
+        )
 
     return jit_over_params(scene, params, score, "action_scores")
 
