@@ -202,23 +202,30 @@ def test_search_finds_the_primitive_that_scores_and_never_loses_goals():
 
 
 def test_candidates_side_by_side_score_what_each_scores_alone():
-    """The search runs its A candidates as one flat batch, a policy per trial. Each candidate's
-    goals and ticks must equal its own `run_trials` on the starts, also for a policy that draws
-    random primitives from its keys (mutations caught: every copy of the starts drawing its
-    own keys, i.e. `key_block` ignored; the differing leaves taken as shared)."""
+    """The search runs its A candidates as one flat batch, a policy per trial, and gathers the
+    trials still running into ever smaller batches. Each candidate's goals and ticks must equal
+    its own `run_trials` on the starts, for a policy that draws random primitives from its keys,
+    in a small field where the trials end at many different ticks (mutations caught: every copy
+    of the starts drawing its own keys, i.e. `key_block` ignored; the differing leaves taken as
+    shared; the gathered trials drawing the first keys instead of their own; a batch shrunk
+    below the trials still running)."""
     from sensorseg_jax.learning.policy import EpsilonPolicy
 
+    small = GridParams(size=10.0, goal_radius=2.5, trial_ticks=200)
     base = _one_state_policy(action_ticks=1, switch_on="state_change")
-    pol = EpsilonPolicy(base=base, epsilon=jnp.float32(0.3), num_primitives=GRID.num_primitives)
+    pol = EpsilonPolicy(base=base, epsilon=jnp.float32(0.8), num_primitives=GRID.num_primitives)
     set_action = lambda p, s, a: p.replace(base=p.base.with_action(s, a))  # noqa: E731
-    starts = GRID.reset_batch(jax.random.PRNGKey(4), GRID_PARAMS, 64)
-    score = AS._candidates_fn(GRID, GRID_PARAMS, set_action, GRID.num_primitives)
+    starts = GRID.reset_batch(jax.random.PRNGKey(4), small, 64)
+    score = AS._candidates_fn(GRID, small, set_action, GRID.num_primitives)
     goals, ticks = (np.asarray(a) for a in score(starts, pol, jnp.int32(0)))
+    lengths = []
     for a in range(GRID.num_primitives):
-        alone = ev.run_trials(GRID, GRID_PARAMS, starts, set_action(pol, 0, a))
+        alone = ev.run_trials(GRID, small, starts, set_action(pol, 0, a))
         assert goals[a] == int(jnp.sum(alone.event == GOAL)), a
         assert ticks[a] == int(jnp.sum(alone.t)), a
+        lengths += np.asarray(alone.t).tolist()
     assert len(set(goals.tolist())) > 1  # the candidates differ: a shared map would not
+    assert np.median(lengths) < 100 < max(lengths)  # trials end apart: the batch shrinks
 
 
 def test_q_policy_is_greedy_on_its_state_and_holds_until_it_changes():

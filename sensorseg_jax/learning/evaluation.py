@@ -81,41 +81,73 @@ def _make_starts_fn(scene: Scene, num_trials: int):
 
 
 def _run_trials_fn(scene: Scene, record: bool):
-    def run(params, starts, policy, key, policy_axes=None, key_block=None):
+    def run(params, starts, policy, key, policy_axes=None, key_block=None, shrink=()):
         """`policy_axes` (a prefix tree of the policy: 0 or None per leaf) runs a policy per
         trial, its 0 leaves stacked over the trials (`policies_side_by_side`); `key_block`: the
-        trials are copies of `key_block` starts, each copy drawing that block's keys."""
+        trials are copies of `key_block` starts, each copy drawing that block's keys. `shrink`
+        (decreasing sizes): once no more trials than the next size still run, the running ones
+        are gathered into a batch of that size, so that the ticks after a trial's end cost
+        nothing (the same trials, the same keys; not with `record`)."""
         act = jax.vmap(lambda pol, c, obs, k: pol.act(c, obs, k), in_axes=(policy_axes, 0, 0, 0))
         init = jax.vmap(lambda pol, obs: pol.init(obs), in_axes=(policy_axes, 0))
         carry0 = init(policy, policy_input(policy, starts))
         n = starts.t.shape[0]
         recent0 = jnp.zeros((n, RECENT_WINDOW) if record else (n, 0), jnp.int8)
 
-        def trial_keys(sub):
+        def trial_keys(sub, origin):
             if key_block is None:
-                return jax.random.split(sub, n)
-            return jnp.concatenate([jax.random.split(sub, key_block)] * (n // key_block))
+                keys = jax.random.split(sub, n)
+            else:
+                keys = jnp.concatenate([jax.random.split(sub, key_block)] * (n // key_block))
+            return keys if origin is None else keys[origin]
 
         def cond(c):
             s = c[0]
             return jnp.any(s.event == RUNNING)
 
-        def body(c):
-            s, pc, k, i, recent = c
-            k, sub = jax.random.split(k)
-            prims, pc = act(policy, pc, policy_input(policy, s), trial_keys(sub))
-            if record:  # running trials write their primitive at slot t % W
-                slot = jnp.where(s.event == RUNNING, s.t % RECENT_WINDOW, RECENT_WINDOW)
-                recent = recent.at[jnp.arange(n), slot].set(prims.astype(jnp.int8), mode="drop")
-            s = jax.vmap(lambda st, a: scene.step(st, a, params))(s, prims)
-            return s, pc, k, i + 1, recent
+        def body_of(pol, origin):
+            def body(c):
+                s, pc, k, i, recent = c
+                k, sub = jax.random.split(k)
+                prims, pc = act(pol, pc, policy_input(policy, s), trial_keys(sub, origin))
+                if record:  # running trials write their primitive at slot t % W
+                    slot = jnp.where(s.event == RUNNING, s.t % RECENT_WINDOW, RECENT_WINDOW)
+                    recent = recent.at[jnp.arange(n), slot].set(prims.astype(jnp.int8), mode="drop")
+                s = jax.vmap(lambda st, a: scene.step(st, a, params))(s, prims)
+                return s, pc, k, i + 1, recent
 
-        final, _, _, _, recent = jax.lax.while_loop(
-            cond, body, (starts, carry0, key, jnp.int32(0), recent0)
-        )
-        return (final, recent) if record else final
+            return body
+
+        c = (starts, carry0, key, jnp.int32(0), recent0)
+        if not shrink:
+            final, _, _, _, recent = jax.lax.while_loop(cond, body_of(policy, None), c)
+            return (final, recent) if record else final
+        if record:
+            raise ValueError("shrink does not keep the record")
+        final, origin, pol = starts, jnp.arange(n), policy
+        for size in shrink:
+            running = lambda c: jnp.sum(c[0].event == RUNNING)  # noqa: E731
+            c = jax.lax.while_loop(lambda c: running(c) > size, body_of(pol, origin), c)
+            final = jax.tree.map(lambda f, x: f.at[origin].set(x), final, c[0])
+            keep = jnp.argsort(c[0].event != RUNNING, stable=True)[:size]
+            take = lambda a: a[keep]  # noqa: E731
+            c = (jax.tree.map(take, c[0]), jax.tree.map(take, c[1])) + c[2:]
+            origin, pol = origin[keep], _take_trials(pol, policy_axes, keep)
+        c = jax.lax.while_loop(cond, body_of(pol, origin), c)
+        return jax.tree.map(lambda f, x: f.at[origin].set(x), final, c[0])
 
     return run
+
+
+def _take_trials(policy, policy_axes, index):
+    """The per-trial leaves of a policy batch (axis 0 in `policy_axes`) at `index`."""
+    if policy_axes is None:
+        return policy
+    leaves, treedef = jax.tree.flatten(policy)
+    axes = treedef.flatten_up_to(policy_axes)
+    return jax.tree.unflatten(
+        treedef, [a if ax is None else a[index] for a, ax in zip(leaves, axes)]
+    )
 
 
 def policies_side_by_side(policies):

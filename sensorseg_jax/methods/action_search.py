@@ -54,7 +54,9 @@ def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: i
         candidates = [set_action(policy, state, jnp.int32(a)) for a in range(num_primitives)]
         policies, axes = ev.policies_side_by_side(candidates)(n)
         copies = jax.tree.map(lambda x: jnp.concatenate([x] * num_primitives), starts)
-        final = run(p, copies, policies, jax.random.PRNGKey(0), axes, n)
+        total = n * num_primitives  # a trial's end frees its ticks: the batch halves as trials end
+        shrink = tuple(total >> k for k in range(1, 4) if total >> k >= 8)
+        final = run(p, copies, policies, jax.random.PRNGKey(0), axes, n, shrink)
         per_candidate = lambda a: a.reshape(num_primitives, n)  # noqa: E731
         return (
             jnp.sum(per_candidate(final.event == GOAL), axis=1),
