@@ -158,8 +158,10 @@ COUNT_CASES = {
     "benchmarks.xla_flags_ab": [(["--batch", "0"], "argument --batch: 0 must be an int >= 1")],
     "benchmarks.mjx_throughput": [(["--ticks", "0"], "argument --ticks: 0 must be an int >= 1")],
     "benchmarks.table1_timing": [(["--smoke", "--nosuch"], "unrecognized arguments: --nosuch")],
+    "benchmarks.action_search": [(["--states", "0"], "argument --states: 0 must be an int >= 1")],
 }
 NO_SEED = {
+    "benchmarks.action_search",
     "benchmarks.xla_flags_ab",
     "benchmarks.table1_timing",
 }  # no --seed flag: nothing random to seed

@@ -40,7 +40,9 @@ class SearchConfig:
         return self
 
 
-def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: int):
+def _candidates_fn(
+    scene: Scene, params, set_action: Callable, num_primitives: int, shrink: bool = True
+):
     """(starts, policy, state) -> (goals i32[A], ticks i32[A]) of `policy` with `state` set to each a.
 
     The A candidates run as one flat batch of A copies of the starts, a policy per trial
@@ -55,8 +57,8 @@ def _candidates_fn(scene: Scene, params, set_action: Callable, num_primitives: i
         policies, axes = ev.policies_side_by_side(candidates)(n)
         copies = jax.tree.map(lambda x: jnp.concatenate([x] * num_primitives), starts)
         total = n * num_primitives  # a trial's end frees its ticks: the batch halves as trials end
-        shrink = tuple(total >> k for k in range(1, 4) if total >> k >= 8)
-        final = run(p, copies, policies, jax.random.PRNGKey(0), axes, n, shrink)
+        sizes = tuple(total >> k for k in range(1, 4) if total >> k >= 8) if shrink else ()
+        final = run(p, copies, policies, jax.random.PRNGKey(0), axes, n, sizes)
         per_candidate = lambda a: a.reshape(num_primitives, n)  # noqa: E731
         return (
             jnp.sum(per_candidate(final.event == GOAL), axis=1),
