@@ -47,8 +47,10 @@ def _candidates_fn(
 
     The A candidates run as one flat batch of A copies of the starts, a policy per trial
     (`ev.policies_side_by_side`; each copy draws the keys its starts draw alone): the same
-    trials as a `vmap` over the candidates, 3x faster on CPU, where a while loop under a
-    second `vmap` carries a select over the whole batch every tick."""
+    trials as a `vmap` over the candidates. With `shrink`, the trials still running are
+    gathered into a half, a quarter and an eighth of the batch as the others end, so a
+    candidate no longer waits for its longest trial. One CPU core, proposed's states
+    (`python -m benchmarks.action_search`): the flat batch 2.8x, shrinking 8.7x the vmap."""
     run = ev._run_trials_fn(scene, False)
 
     def score(p, starts, policy, state):
