@@ -94,12 +94,12 @@ def _run_trials_fn(scene: Scene, record: bool):
         n = starts.t.shape[0]
         recent0 = jnp.zeros((n, RECENT_WINDOW) if record else (n, 0), jnp.int8)
 
-        def trial_keys(sub, origin):
+        def trial_keys(sub, origin):  # origin: each batch slot's trial (None: slot i is trial i)
             if key_block is None:
                 keys = jax.random.split(sub, n)
-            else:
-                keys = jnp.concatenate([jax.random.split(sub, key_block)] * (n // key_block))
-            return keys if origin is None else keys[origin]
+                return keys if origin is None else keys[origin]
+            trial = jnp.arange(n) if origin is None else origin
+            return jax.random.split(sub, key_block)[trial % key_block]
 
         def cond(c):
             s = c[0]
@@ -124,17 +124,22 @@ def _run_trials_fn(scene: Scene, record: bool):
             return (final, recent) if record else final
         if record:
             raise ValueError("shrink does not keep the record")
+
+        def put_back(final, states, origin):  # each slot's state to its trial's place
+            return jax.tree.map(lambda f, x: f.at[origin].set(x), final, states)
+
         final, origin, pol = starts, jnp.arange(n), policy
         for size in shrink:
-            running = lambda c: jnp.sum(c[0].event == RUNNING)  # noqa: E731
-            c = jax.lax.while_loop(lambda c: running(c) > size, body_of(pol, origin), c)
-            final = jax.tree.map(lambda f, x: f.at[origin].set(x), final, c[0])
+            c = jax.lax.while_loop(
+                lambda c: jnp.sum(c[0].event == RUNNING) > size, body_of(pol, origin), c
+            )
+            final = put_back(final, c[0], origin)
             keep = jnp.argsort(c[0].event != RUNNING, stable=True)[:size]
             take = lambda a: a[keep]  # noqa: E731
             c = (jax.tree.map(take, c[0]), jax.tree.map(take, c[1])) + c[2:]
             origin, pol = origin[keep], _take_trials(pol, policy_axes, keep)
         c = jax.lax.while_loop(cond, body_of(pol, origin), c)
-        return jax.tree.map(lambda f, x: f.at[origin].set(x), final, c[0])
+        return put_back(final, c[0], origin)
 
     return run
 
@@ -150,24 +155,20 @@ def _take_trials(policy, policy_axes, index):
     )
 
 
-def policies_side_by_side(policies):
-    """A list of policies of one structure as one policy per trial: the leaves they share (the
-    same array object in every member, e.g. the states' ellipsoids) stay unbatched; the leaves
-    that differ are stacked, each member's repeated over `copies` trials. Returns a function
-    copies -> (policy batch, its `policy_axes`), for `_run_trials_fn`'s run."""
+def policies_side_by_side(policies, copies: int):
+    """A list of policies of one structure as one policy per trial, each member's over `copies`
+    trials in turn: the leaves they share (the same array object in every member, e.g. the
+    states' ellipsoids) stay unbatched, the leaves that differ are stacked and repeated.
+    Returns (the policy batch, its `policy_axes`), for `_run_trials_fn`'s run."""
     leaves = [jax.tree.flatten(p)[0] for p in policies]
     treedef = jax.tree.structure(policies[0])
-    shared = [all(m[i] is leaves[0][i] for m in leaves) for i in range(len(leaves[0]))]
-
-    def batch(copies: int):
-        stacked = [
-            leaves[0][i] if shared[i] else jnp.repeat(jnp.stack([m[i] for m in leaves]), copies, 0)
-            for i in range(len(shared))
-        ]
-        axes = [None if s else 0 for s in shared]
-        return jax.tree.unflatten(treedef, stacked), jax.tree.unflatten(treedef, axes)
-
-    return batch
+    shared = [all(m[i] is first for m in leaves) for i, first in enumerate(leaves[0])]
+    stacked = [
+        first if same else jnp.repeat(jnp.stack([m[i] for m in leaves]), copies, 0)
+        for i, (first, same) in enumerate(zip(leaves[0], shared))
+    ]
+    axes = [None if same else 0 for same in shared]
+    return jax.tree.unflatten(treedef, stacked), jax.tree.unflatten(treedef, axes)
 
 
 _JITTED: dict = {}

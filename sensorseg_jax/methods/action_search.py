@@ -56,7 +56,7 @@ def _candidates_fn(
     def score(p, starts, policy, state):
         n = starts.t.shape[0]
         candidates = [set_action(policy, state, jnp.int32(a)) for a in range(num_primitives)]
-        policies, axes = ev.policies_side_by_side(candidates)(n)
+        policies, axes = ev.policies_side_by_side(candidates, n)
         copies = jax.tree.map(lambda x: jnp.concatenate([x] * num_primitives), starts)
         total = n * num_primitives  # a trial's end frees its ticks: the batch halves as trials end
         sizes = tuple(total >> k for k in range(1, 4) if total >> k >= 8) if shrink else ()
