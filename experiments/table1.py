@@ -35,7 +35,12 @@ import numpy as np
 
 from experiments.common import base_parser, finish, nonneg_int, positive_int, run_cli
 from sensorseg_jax import timing as TM
-from sensorseg_jax._xla import enable_compilation_cache, one_core_pool, worker_count
+from sensorseg_jax._xla import (
+    enable_compilation_cache,
+    one_core_pool,
+    one_xla_thread_here,
+    worker_count,
+)
 from sensorseg_jax.learning import evaluation as ev
 from sensorseg_jax.learning import qlearning as QL
 from sensorseg_jax.learning.policy import EpsilonPolicy
@@ -392,8 +397,9 @@ def run_rows(
     Returns (the paper's table rows, the memory table rows: [] for lost_side).
 
     workers > 1 runs the rows side by side in that many processes, each on its own core with
-    one XLA thread (`one_core_pool`): the same numbers, less wall time on a multi-core CPU.
-    The longest rows go first.
+    one XLA thread (`one_core_pool`): less wall time on a multi-core CPU, and the numbers of
+    one XLA thread (the CLI's --workers 1 pins itself to match; a caller whose JAX runs more
+    threads may see other low bits in the construction's sums). The longest rows go first.
     """
     from tqdm.auto import tqdm
 
@@ -516,8 +522,8 @@ def main(argv=None):
         type=nonneg_int,
         default=0,
         help="processes running the rows side by side, each on its own core with one XLA "
-        "thread (0: one per available core, at most 3; 1: one after another in this process, "
-        "with per-row progress bars). The numbers are the same either way",
+        "thread (0: one per available core, at most 3; 1: one after another in this process, on "
+        "one core, with per-row progress bars). The numbers are the same either way",
     )
     parser.add_argument(
         "--memory",
@@ -550,6 +556,8 @@ def main(argv=None):
         if args.out == parser.get_default("out"):
             args.out = args.out.parent / "table1_paper"
     started = time.perf_counter()
+    if args.workers == 1:  # a worker's one XLA thread here too: the same bits (sensorseg_jax._xla)
+        one_xla_thread_here()
     cache = enable_compilation_cache()  # SENSORSEG_JAX_CACHE=off disables it
     TM.compile_totals()  # from here on, compile seconds are recorded (results.json `compile_seconds`)
     cfg = Table1Config.smoke(args.scene) if args.smoke else Table1Config(scene=args.scene)

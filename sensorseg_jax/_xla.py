@@ -23,7 +23,13 @@ One core, one XLA thread
     sizes its intra-op pool to one thread: on the loaded 2-core machine that ran the step
     1.6-1.75x more env-ticks per CPU second than the default pool (flags_ab.json).
     `one_core_pool(n)` starts n such worker processes, one per core: `experiments.sweep`'s
-    local backend runs its batches on them, `experiments.table1` its rows.
+    local backend runs its batches on them, `experiments.table1` its rows. A spawned worker
+    imports the parent's main module before it is pinned, so no module of the package makes an
+    array at import (tests/test_xla_threads.py): one that did started XLA first, with a pool
+    of both cores' threads on the one core (1.5x slower). The thread count also sets the bits:
+    XLA sums a large axis in per-thread parts (ellipsoid covariances of 65536 points differ in
+    their last bits between 1 and 2 threads), so a job's bits are those of a one-thread run
+    wherever it runs (`one_xla_thread_here` gives the same in a process of its own).
 """
 
 from __future__ import annotations
@@ -141,11 +147,46 @@ def _init_one_core_worker(counter, jax_cache):
         index = counter.value
         counter.value += 1
     pin_to_one_core(index)
+    _warn_if_jax_started()
     if jax_cache:
         import jax
 
         jax.config.update("jax_compilation_cache_dir", jax_cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def jax_started() -> bool:
+    """Whether JAX's backend has started in this process (its XLA thread pool is then sized)."""
+    try:
+        from jax._src.xla_bridge import backends_are_initialized
+    except ImportError:  # a JAX without it: assume started, so nothing is pinned late
+        return True
+    return backends_are_initialized()
+
+
+def one_xla_thread_here() -> bool:
+    """Pin this process to one core if JAX has not started yet, so its XLA runs one thread, as
+    in a `one_core_pool` worker: XLA's threaded sums split their order by thread count, so a
+    job gives the same bits here as in a worker. Returns whether it pinned."""
+    if jax_started():
+        return False
+    return pin_to_one_core() is not None
+
+
+def _warn_if_jax_started():
+    """XLA sizes its thread pool to the cores it sees when its backend starts: a backend started
+    before the pinning (an array made at import by the main module, which a spawned worker
+    imports first) runs its threads on the one core (1.5x the CPU seconds per Q-learning chunk,
+    measured) and sums in another order (other low bits than a one-thread run)."""
+    if jax_started():
+        import warnings
+
+        warnings.warn(
+            "JAX's backend started before this worker was pinned to one core (an array made "
+            "when a module was imported?): its XLA threads now share that core",
+            RuntimeWarning,
+            stacklevel=2,
+        )
 
 
 def one_core_pool(num_workers: int):
@@ -172,6 +213,8 @@ __all__ = [
     "apply_default_flags",
     "applied_flags",
     "enable_compilation_cache",
+    "jax_started",
+    "one_xla_thread_here",
     "cache_dir",
     "pin_to_one_core",
     "available_cores",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from sensorseg_jax.params import GridParams
 from sensorseg_jax.scenes.base import (
@@ -20,7 +21,9 @@ from sensorseg_jax.scenes.base import (
 )
 from sensorseg_jax.sensing.obs import Obs
 
-MOVES = jnp.array([[0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])  # up, down, left, right
+# up, down, left, right. A numpy table: an array made at import would start JAX's backend
+# before a worker is pinned to its core (sensorseg_jax._xla, one_core_pool).
+MOVES = np.array([[0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]], np.float32)
 
 
 def _obs(pos):
@@ -63,7 +66,7 @@ class GridWorld(Scene):
         return SceneState(world=pos, obs=_obs(pos), event=event, t=jnp.int32(0))
 
     def step(self, state: SceneState, primitive, params: GridParams) -> SceneState:
-        pos = jnp.clip(state.world + params.step * MOVES[primitive], 0.0, params.size)
+        pos = jnp.clip(state.world + params.step * jnp.asarray(MOVES)[primitive], 0.0, params.size)
         t = state.t + 1
         event = jnp.where(self.at_goal(pos, params), GOAL, RUNNING)
         new = SceneState(

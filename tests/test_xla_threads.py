@@ -1,0 +1,97 @@
+"""One XLA thread per worker: no import starts JAX, and a pinned process sums as a worker does.
+
+A spawned worker (`sensorseg_jax._xla.one_core_pool`) imports the parent's main module, e.g.
+`experiments.table1` under `python -m`, before it pins itself to one core. XLA sizes its
+thread pool when its backend starts, so a module that made an array at import gave every
+Table 1 worker both cores' threads on one core: 1.5x the CPU seconds per Q-learning chunk,
+and, since XLA sums a large axis in per-thread parts, other low bits than one thread gives.
+"""
+
+from __future__ import annotations
+
+import pkgutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import sensorseg_jax
+from sensorseg_jax import _xla
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _all_modules() -> list[str]:
+    names = [
+        m.name
+        for m in pkgutil.walk_packages(sensorseg_jax.__path__, "sensorseg_jax.")
+        if m.name != "sensorseg_jax._gl_env"
+    ]
+    for folder in ("experiments", "benchmarks"):
+        names += [f"{folder}.{p.stem}" for p in sorted((ROOT / folder).glob("*.py"))]
+    return names
+
+
+def test_no_module_starts_jax_at_import():
+    """Mutation caught: `gridworld.MOVES = jnp.array(...)` (an array made at import, as before)."""
+    code = (
+        "import importlib, sys\n"
+        "from sensorseg_jax._xla import jax_started\n"
+        "started = []\n"
+        "for name in sys.argv[1:]:\n"
+        "    importlib.import_module(name)\n"
+        "    if jax_started():\n"
+        "        started.append(name)\n"
+        "        break\n"
+        "print(started)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, *_all_modules()],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    )
+    assert out.stdout.strip().splitlines()[-1] == "[]", (
+        "importing this module started JAX's backend (an array made at import?): "
+        + out.stdout
+        + out.stderr[-2000:]
+    )
+
+
+def _column_sums(_=None):
+    """The sums of a covariance fit to 65536 points (a stage of method 1's): XLA splits them by
+    thread, so their bits show the thread count (they differ between 1 and 2 threads)."""
+    import jax
+    import jax.numpy as jnp
+
+    x = np.random.default_rng(0).normal(size=(65536, 5)).astype(np.float32) * 50 + 10
+    sums = jax.jit(lambda a: jnp.concatenate([jnp.sum(a, axis=0), (a.T @ a).ravel()]))(x)
+    return np.asarray(sums)
+
+
+def test_worker_and_pinned_process_sum_alike():
+    """A `one_core_pool` worker and a process pinned by `one_xla_thread_here` before JAX starts
+    give the same bits. Mutation caught: the pinning dropped from `_init_one_core_worker` (the
+    worker then runs every core's threads) on a machine of two or more cores."""
+    code = (
+        "from sensorseg_jax._xla import one_xla_thread_here\n"
+        "assert one_xla_thread_here()\n"
+        "from tests.test_xla_threads import _column_sums\n"
+        "print(list(_column_sums().view('uint32')))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
+    )
+    pinned = np.array(eval(out.stdout.strip().splitlines()[-1]), np.uint32)
+    with _xla.one_core_pool(1) as pool:
+        in_worker = pool.submit(_column_sums).result()
+    np.testing.assert_array_equal(in_worker.view(np.uint32), pinned)
+
+
+def test_one_xla_thread_here_does_nothing_once_jax_started():
+    _column_sums()  # JAX runs in this process now
+    assert _xla.jax_started()
+    assert _xla.one_xla_thread_here() is False
