@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from sensorseg_jax.pytree import pytree_dataclass
 
@@ -43,13 +44,15 @@ class Ellipsoids:
 
 
 def empty(capacity: int, dim: int) -> Ellipsoids:
-    eye = jnp.broadcast_to(jnp.eye(dim), (capacity, dim, dim))
+    # Made in numpy and device_put: jnp.zeros / jnp.eye / jnp.asarray outside a trace each
+    # compile a small XLA program (0.05-1 s apiece, below the persistent cache's threshold).
+    eye = jax.device_put(np.broadcast_to(np.eye(dim, dtype=np.float32), (capacity, dim, dim)))
     return Ellipsoids(
-        mean=jnp.zeros((capacity, dim)),
+        mean=jax.device_put(np.zeros((capacity, dim), np.float32)),
         cov=eye,
         whiten=eye,
-        active=jnp.zeros(capacity, bool),
-        rank=jnp.zeros(capacity, jnp.int32),
+        active=jax.device_put(np.zeros(capacity, bool)),
+        rank=jax.device_put(np.zeros(capacity, np.int32)),
     )
 
 
@@ -112,19 +115,33 @@ def compact_size(ells: Ellipsoids) -> int:
     (host-side): a compact size that keeps the number of distinct compiled shapes small (each
     size compiles the construction's stage again, ~10-30 s on a 2-core CPU). For ellipsoids
     stacked over a batch, the largest member's: one shape serves the whole batch."""
-    most = int(jnp.max(jnp.sum(ells.active, axis=-1)))
+    most = int(np.max(np.sum(np.asarray(ells.active), axis=-1)))
     return max(MIN_COMPACT_SIZE, 1 << max(most - 1, 0).bit_length())
+
+
+def host_or_traced(*arrays):
+    """numpy for concrete arrays (host-side glue: the same integers, and no small XLA program
+    compiled per call), jax.numpy under a trace (jit, vmap)."""
+    return jnp if any(isinstance(a, jax.core.Tracer) for a in arrays) else np
+
+
+def take(a, order):
+    """`a[order]`: on the host for concrete arrays (a copy, the same bits), else a gather."""
+    if host_or_traced(a, order) is np:
+        return jax.device_put(np.asarray(a)[np.asarray(order)])
+    return a[order]
 
 
 def compact_order(ells: Ellipsoids, size: int):
     """Slot indices with the active ones first, cut to `size`."""
-    return jnp.argsort(~ells.active, stable=True)[:size].astype(jnp.int32)
+    xp = host_or_traced(ells.active)
+    return xp.argsort(~xp.asarray(ells.active), stable=True)[:size].astype(xp.int32)
 
 
 def compact(ells: Ellipsoids, size: int) -> Ellipsoids:
     """The active slots first, cut to `size` slots: a cheaper zone with the same union."""
     order = compact_order(ells, size)
-    return jax.tree.map(lambda a: a[order], ells)
+    return jax.tree.map(lambda a: take(a, order), ells)
 
 
 # Batched versions: many points against many ellipsoids.

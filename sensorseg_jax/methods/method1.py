@@ -205,9 +205,9 @@ class Method1Policy(Policy):
             return self
         order = E.compact_order(self.ells, size)
         return self.replace(
-            ells=jax.tree.map(lambda a: a[order], self.ells),
-            actions=self.actions[order],
-            slot_ticks=None if self.slot_ticks is None else self.slot_ticks[order],
+            ells=jax.tree.map(lambda a: E.take(a, order), self.ells),
+            actions=E.take(self.actions, order),
+            slot_ticks=None if self.slot_ticks is None else E.take(self.slot_ticks, order),
         )
 
     def act(self, carry: HeldAction, obs: Obs, key):
@@ -333,15 +333,18 @@ def _slot_layout(config: Method1Config, num_primitives: int):
 
 def init_build(scene: Scene, config: Method1Config) -> BuildState:
     slots, slot_stage, _ = _slot_layout(config, scene.num_primitives)
-    return BuildState(
-        ells=E.empty(slots, scene.obs_dim).replace(rank=jnp.asarray(slot_stage, jnp.int32)),
-        transitions=jnp.zeros((slots, slots + 1), jnp.int32),
-        stage_ticks=jnp.zeros(config.max_stages, jnp.int32),
-        stage_points=jnp.zeros((config.max_stages, scene.num_primitives), jnp.int32),
-        coverage=jnp.zeros(config.max_stages, jnp.float32),
-        slot_ticks=jnp.zeros(slots, jnp.int32),
-        num_stages=jnp.int32(0),
-        finished=jnp.bool_(False),
+    zeros = lambda shape, dtype=np.int32: jax.device_put(np.zeros(shape, dtype))  # noqa: E731
+    return BuildState(  # numpy made, then moved: no small XLA program per array (E.empty)
+        ells=E.empty(slots, scene.obs_dim).replace(
+            rank=jax.device_put(slot_stage.astype(np.int32))
+        ),
+        transitions=zeros((slots, slots + 1)),
+        stage_ticks=zeros(config.max_stages),
+        stage_points=zeros((config.max_stages, scene.num_primitives)),
+        coverage=zeros(config.max_stages, np.float32),
+        slot_ticks=zeros(slots),
+        num_stages=jax.device_put(np.int32(0)),
+        finished=jax.device_put(np.bool_(False)),
     )
 
 
@@ -858,7 +861,7 @@ def _finish(scene, config, bs: BuildState, lost_out, explore_ticks=0) -> Method1
     lost_ells = lost_out[5] if len(lost_out) > 5 else None
     policy = Method1Policy(
         ells=bs.ells,
-        actions=jnp.asarray(slot_action, jnp.int32),
+        actions=jax.device_put(slot_action.astype(np.int32)),
         lost_actions=lost_actions,
         action_ticks=jnp.asarray(config.action_ticks, jnp.int32),
         slot_ticks=bs.slot_ticks,
@@ -866,8 +869,10 @@ def _finish(scene, config, bs: BuildState, lost_out, explore_ticks=0) -> Method1
         lost_ells=lost_ells,
         lost_slot_actions=None
         if lost_ells is None
-        else jnp.tile(
-            jnp.arange(scene.num_primitives, dtype=jnp.int32), num_lost_codes(scene.num_objects)
+        else jax.device_put(
+            np.tile(
+                np.arange(scene.num_primitives, dtype=np.int32), num_lost_codes(scene.num_objects)
+            )
         ),
         switch_on=config.switch_on,
         lost_switch=config.lost_switch,
@@ -888,7 +893,8 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
     config.validate()
     from tqdm.auto import tqdm
 
-    k_cover, k_stages, k_lost, k_explore = jax.random.split(key, 4)
+    # the keys as numpy rows: iterating a jax array compiles an `unstack` program
+    k_cover, k_stages, k_lost, k_explore = np.asarray(jax.random.split(key, 4))
     cover_x = (
         coverage_sample(scene, params, config, k_cover)
         if config.start_walk_ticks
@@ -916,15 +922,15 @@ def build(scene: Scene, params, config: Method1Config, key, progress: bool = Tru
         disable=not progress,
         leave=False,
     )
-    for k in jax.random.split(k_stages, config.max_stages):
+    for k in np.asarray(jax.random.split(k_stages, config.max_stages)):
         if data is not None:
             bs, data = stage(bs, data, cover_x)
         else:
             bs = stage(bs, k, cover_x, E.compact_order(bs.ells, E.compact_size(bs.ells)))
         bar.update(1)
         bar.set_postfix(
-            states=int(bs.ells.active.sum()),
-            coverage=f"{float(bs.coverage[max(int(bs.num_stages) - 1, 0)]):.3f}",
+            states=int(np.asarray(bs.ells.active).sum()),
+            coverage=f"{float(np.asarray(bs.coverage)[max(int(bs.num_stages) - 1, 0)]):.3f}",
         )
         if bool(bs.finished):
             break
@@ -1063,6 +1069,7 @@ def summary(scene: Scene, config: Method1Config, result: Method1Result) -> dict[
     n_stages = int(bs.num_stages)
     trans = np.asarray(bs.transitions)
     slots = active.size
+    means, covs = np.asarray(bs.ells.mean), np.asarray(bs.ells.cov)
     states = []
     for j in np.flatnonzero(active):
         row = trans[j]
@@ -1076,8 +1083,8 @@ def summary(scene: Scene, config: Method1Config, result: Method1Result) -> dict[
                 "slot": int(j),
                 "stage": int(slot_stage[j]),
                 "action": scene.primitive_names[slot_action[j]],
-                "mean": np.asarray(bs.ells.mean[j]).tolist(),
-                "cov": np.asarray(bs.ells.cov[j]).tolist(),
+                "mean": means[j].tolist(),
+                "cov": covs[j].tolist(),
                 "leads_to": to_stage,
             }
         )
