@@ -428,3 +428,50 @@ def test_the_lost_switch_and_the_interval():
         assert _decides(
             hand_policy(rule, action_ticks=3), seen([3.0, 0.0]), seen([4.2, 0.0]), ticks=2
         )[:2] == (rule == "state_change", 2 if rule == "state_change" else 1), rule
+
+
+_COMPILED_BY_BUILD = """
+import collections, logging, re, jax
+jax.config.update("jax_log_compiles", True)
+names = collections.Counter()
+class Names(logging.Handler):
+    def emit(self, record):
+        m = re.search(r"Finished XLA compilation of jit\\((\\S+)\\)", record.getMessage())
+        names.update([m.group(1)] if m else [])
+logging.getLogger("jax").addHandler(Names())
+logging.getLogger("jax").setLevel(logging.DEBUG)
+from tests.test_method1 import CFG, M, PARAMS, SCENE
+key = jax.random.PRNGKey(0)
+names.clear()
+result = M.build(SCENE, PARAMS, CFG, key, progress=False)
+M.summary(SCENE, CFG, result), result.policy.compact()
+print(dict(names))
+"""
+
+
+def test_build_compiles_its_named_programs_and_no_host_glue():
+    """A fresh process's build, summary and compact compile the construction's own programs and
+    almost nothing else: the host-side glue (zeros, compaction, counts, key rows) runs in numpy,
+    since each small eager op compiles an XLA program of its own (0.05-1 s, every run: below
+    the persistent cache's threshold). Mutations caught: `ellipsoids.compact` gathering with
+    `a[order]` (gather programs), `init_build` with `jnp.zeros` (broadcast_in_dim programs)."""
+    import ast
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    out = subprocess.run(
+        [sys.executable, "-c", _COMPILED_BY_BUILD],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**__import__("os").environ, "PYTHONPATH": str(root)},
+    )
+    names = ast.literal_eval(out.stdout.strip().splitlines()[-1])
+    own = {"coverage_sample", "stage", "lost_actions"}
+    assert own <= set(names), names
+    glue = {n: c for n, c in names.items() if n not in own}
+    # the key split and one scalar conversion remain
+    assert sum(glue.values()) <= 2, f"small programs compiled by host-side glue: {glue}"
