@@ -13,6 +13,7 @@ from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.params import GridParams, ParamError
 from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.sensing.obs import Obs
+from tests.fresh_python import last_json_line
 
 SCENE = make_scene("gridworld")
 PARAMS = GridParams()
@@ -431,7 +432,7 @@ def test_the_lost_switch_and_the_interval():
 
 
 _COMPILED_BY_BUILD = """
-import collections, logging, re, jax
+import collections, json, logging, re, jax
 jax.config.update("jax_log_compiles", True)
 names = collections.Counter()
 class Names(logging.Handler):
@@ -445,7 +446,7 @@ key = jax.random.PRNGKey(0)
 names.clear()
 result = M.build(SCENE, PARAMS, CFG, key, progress=False)
 M.summary(SCENE, CFG, result), result.policy.compact()
-print(dict(names))
+print(json.dumps(names))
 """
 
 
@@ -455,21 +456,7 @@ def test_build_compiles_its_named_programs_and_no_host_glue():
     since each small eager op compiles an XLA program of its own (0.05-1 s, every run: below
     the persistent cache's threshold). Mutations caught: `ellipsoids.compact` gathering with
     `a[order]` (gather programs), `init_build` with `jnp.zeros` (broadcast_in_dim programs)."""
-    import ast
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parent.parent
-    out = subprocess.run(
-        [sys.executable, "-c", _COMPILED_BY_BUILD],
-        cwd=root,
-        capture_output=True,
-        text=True,
-        check=True,
-        env={**__import__("os").environ, "PYTHONPATH": str(root)},
-    )
-    names = ast.literal_eval(out.stdout.strip().splitlines()[-1])
+    names = last_json_line(_COMPILED_BY_BUILD)
     own = {"coverage_sample", "stage", "lost_actions"}
     assert own <= set(names), names
     glue = {n: c for n, c in names.items() if n not in own}

@@ -29,6 +29,7 @@ from sensorseg_jax.sweeps import (
     run_sweep,
 )
 from sensorseg_jax.sweeps.batching import stack, structure
+from tests.fresh_python import last_json_line
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -390,21 +391,8 @@ SHARD_SCRIPT = textwrap.dedent("""
 
 def on_host_devices(script: str, devices: int, timeout: int = 240):
     """Run `script` in a fresh process with `devices` forced host devices; its last line, as JSON."""
-    env = {
-        **os.environ,
-        "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
-        "JAX_PLATFORMS": "cpu",
-    }
-    res = subprocess.run(
-        [sys.executable, "-c", script],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-    assert res.returncode == 0, res.stderr[-3000:]
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    env = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}", "JAX_PLATFORMS": "cpu"}
+    return last_json_line(script, env=env, timeout=timeout)
 
 
 def test_batches_shard_over_two_host_devices():

@@ -10,16 +10,12 @@ and, since XLA sums a large axis in per-thread parts, other low bits than one th
 from __future__ import annotations
 
 import pkgutil
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 
 import sensorseg_jax
 from sensorseg_jax import _xla
-
-ROOT = Path(__file__).resolve().parent.parent
+from tests.fresh_python import ROOT, last_json_line
 
 
 def _all_modules() -> list[str]:
@@ -36,7 +32,7 @@ def _all_modules() -> list[str]:
 def test_no_module_starts_jax_at_import():
     """Mutation caught: `gridworld.MOVES = jnp.array(...)` (an array made at import, as before)."""
     code = (
-        "import importlib, sys\n"
+        "import importlib, json, sys\n"
         "from sensorseg_jax._xla import jax_started\n"
         "started = []\n"
         "for name in sys.argv[1:]:\n"
@@ -44,21 +40,10 @@ def test_no_module_starts_jax_at_import():
         "    if jax_started():\n"
         "        started.append(name)\n"
         "        break\n"
-        "print(started)\n"
+        "print(json.dumps(started))\n"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code, *_all_modules()],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=300,
-    )
-    assert out.stdout.strip().splitlines()[-1] == "[]", (
-        "importing this module started JAX's backend (an array made at import?): "
-        + out.stdout
-        + out.stderr[-2000:]
-    )
+    started = last_json_line(code, *_all_modules())
+    assert started == [], f"importing {started} started JAX's backend (an array made at import?)"
 
 
 def _column_sums(_=None):
@@ -80,12 +65,9 @@ def test_worker_and_pinned_process_sum_alike():
         "from sensorseg_jax._xla import one_xla_thread_here\n"
         "assert one_xla_thread_here()\n"
         "from tests.test_xla_threads import _column_sums\n"
-        "print(list(_column_sums().view('uint32')))\n"
+        "print(_column_sums().view('uint32').tolist())\n"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
-    )
-    pinned = np.array(eval(out.stdout.strip().splitlines()[-1]), np.uint32)
+    pinned = np.array(last_json_line(code), np.uint32)
     with _xla.one_core_pool(1) as pool:
         in_worker = pool.submit(_column_sums).result()
     np.testing.assert_array_equal(in_worker.view(np.uint32), pinned)
