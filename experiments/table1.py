@@ -24,6 +24,7 @@ side, one process per core with one XLA thread each (`--workers`, default one pe
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -407,9 +408,12 @@ def run_rows(
     if memory != "lost_side":
         jobs += [(m, memory) for m in MEMORY_METHODS]
     n = worker_count(workers, len(jobs))
-    bar = tqdm(total=len(jobs), desc="Table 1", unit="row", disable=not progress)
+    make_bar = functools.partial(
+        tqdm, total=len(jobs), desc="Table 1", unit="row", disable=not progress
+    )
     done = {}
     if n == 1:
+        bar = make_bar()
         for method, mem in jobs:
             bar.set_postfix(row=method if mem == "lost_side" else f"{method} ({mem})")
             done[method, mem] = load_or_run(
@@ -422,15 +426,16 @@ def run_rows(
     else:
         from concurrent.futures import as_completed
 
-        bar.set_postfix(workers=n)
         # Longest first (measured: previous_work ~ fixed_length > proposed), so the rows finish
         # together; a memory row after its paper row.
         order = sorted(jobs, key=lambda j: (LONGEST_FIRST.index(j[0]), j[1] != "lost_side"))
         with one_core_pool(n) as pool:
-            futures = {
+            futures = {  # submitted before the bar starts its thread: the workers can fork
                 pool.submit(_row_job, cfg, seed, m, mem, _row_path(out, m, mem), fresh): (m, mem)
                 for m, mem in order
             }
+            bar = make_bar()
+            bar.set_postfix(workers=n)
             for future in as_completed(futures):
                 done[futures[future]] = future.result()
                 bar.set_postfix(workers=n, done=futures[future][0])

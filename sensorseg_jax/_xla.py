@@ -23,8 +23,10 @@ One core, one XLA thread
     sizes its intra-op pool to one thread: on the loaded 2-core machine that ran the step
     1.6-1.75x more env-ticks per CPU second than the default pool (flags_ab.json).
     `one_core_pool(n)` starts n such worker processes, one per core: `experiments.sweep`'s
-    local backend runs its batches on them, `experiments.table1` its rows. A spawned worker
-    imports the parent's main module before it is pinned, so no module of the package makes an
+    local backend runs its batches on them, `experiments.table1` its rows. They are forked
+    where that is safe (`_start_method`: Linux, JAX not started, one thread), which spares each
+    the 1.7 s of imports; otherwise spawned. A spawned worker imports the parent's main module
+    before it is pinned, so no module of the package makes an
     array at import (tests/test_xla_threads.py): one that did started XLA first, with a pool
     of both cores' threads on the one core (1.5x slower). The thread count also sets the bits:
     XLA sums a large axis in per-thread parts (ellipsoid covariances of 65536 points differ in
@@ -189,16 +191,39 @@ def _warn_if_jax_started():
         )
 
 
+def _start_method() -> str:
+    """How `one_core_pool` starts its workers. fork where it is safe: on Linux, in a process
+    with one thread whose JAX backend has not started (so no XLA thread pool is copied
+    half-made). A forked worker has the parent's imports already: no 1.7 s of importing jax,
+    matplotlib and the package again, as a spawned one does. It pins itself before its own XLA
+    starts all the same. Elsewhere (macOS, a notebook that ran JAX, a progress bar's monitor
+    thread) spawn."""
+    import multiprocessing as mp
+    import sys
+    import threading
+
+    if (
+        sys.platform == "linux"
+        and "fork" in mp.get_all_start_methods()
+        and threading.active_count() == 1
+        and not jax_started()
+    ):
+        return "fork"
+    return "spawn"
+
+
 def one_core_pool(num_workers: int):
-    """A process pool of `num_workers` fresh (spawned) processes, each on its own core with one
-    XLA thread and this process's compilation cache: the CPU layout that measured best for
-    independent jobs (module docstring). Use as a context manager, like any executor."""
+    """A process pool of `num_workers` fresh processes, each on its own core with one XLA
+    thread and this process's compilation cache: the CPU layout that measured best for
+    independent jobs (module docstring). Use as a context manager, like any executor. The
+    workers start at the first `submit` (forked where `_start_method` allows: submit before
+    starting threads such as a progress bar's)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     import jax
 
-    ctx = mp.get_context("spawn")  # no fork of a process whose XLA runtime has threads
+    ctx = mp.get_context(_start_method())
     counter = ctx.Value("i", 0)
     return ProcessPoolExecutor(
         num_workers,

@@ -55,15 +55,17 @@ def write_json_atomic(path: str | os.PathLike, payload: Any) -> Path:
 
 def run_metadata() -> dict:
     """Library versions, device and commit, for every results.json."""
+    # versions from the installed metadata: importing brax takes 0.7 s (and warns about warp)
+    from importlib.metadata import PackageNotFoundError, version
+
     import jax
-    import mujoco
 
-    try:
-        import brax
+    def installed(dist: str) -> str | None:
+        try:
+            return version(dist)
+        except PackageNotFoundError:  # pragma: no cover - both are dependencies
+            return None
 
-        brax_version = brax.__version__
-    except Exception:  # pragma: no cover - brax is a dependency, but keep metadata robust
-        brax_version = None
     try:
         commit = (
             subprocess.run(
@@ -81,8 +83,8 @@ def run_metadata() -> dict:
     return {
         "versions": {
             "jax": jax.__version__,
-            "mujoco": mujoco.__version__,
-            "brax": brax_version,
+            "mujoco": installed("mujoco"),
+            "brax": installed("brax"),
             "numpy": np.__version__,
             "python": platform.python_version(),
         },

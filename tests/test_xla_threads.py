@@ -10,8 +10,10 @@ and, since XLA sums a large axis in per-thread parts, other low bits than one th
 from __future__ import annotations
 
 import pkgutil
+import sys
 
 import numpy as np
+import pytest
 
 import sensorseg_jax
 from sensorseg_jax import _xla
@@ -77,3 +79,39 @@ def test_one_xla_thread_here_does_nothing_once_jax_started():
     _column_sums()  # JAX runs in this process now
     assert _xla.jax_started()
     assert _xla.one_xla_thread_here() is False
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="the pool forks on Linux only")
+def test_forked_worker_sums_as_a_pinned_process():
+    """From a process whose JAX has not started, the pool forks (no re-import: Table 1's rows
+    start 1.7 s sooner) and its worker still runs one XLA thread. Mutation caught: the pinning
+    dropped from `_init_one_core_worker` (the forked worker then sums with every core's
+    threads) on a machine of two or more cores."""
+    code = (
+        "from sensorseg_jax import _xla\n"
+        "assert _xla._start_method() == 'fork', _xla._start_method()\n"
+        "from tests.test_xla_threads import _column_sums\n"
+        "with _xla.one_core_pool(1) as pool:\n"
+        "    print(pool.submit(_column_sums).result().view('uint32').tolist())\n"
+    )
+    pinned = (
+        "from sensorseg_jax._xla import one_xla_thread_here\n"
+        "assert one_xla_thread_here()\n"
+        "from tests.test_xla_threads import _column_sums\n"
+        "print(_column_sums().view('uint32').tolist())\n"
+    )
+    np.testing.assert_array_equal(last_json_line(code), last_json_line(pinned))
+
+
+def test_pool_spawns_once_jax_or_a_thread_runs():
+    """A fork would copy a started XLA runtime, or another thread's held locks, half-made.
+    Mutation caught: either condition dropped from `_start_method`."""
+    _column_sums()  # JAX runs in this process now
+    assert _xla._start_method() == "spawn"
+    code = (
+        "import json, threading, time\n"
+        "from sensorseg_jax import _xla\n"
+        "threading.Thread(target=time.sleep, args=(2,), daemon=True).start()\n"
+        "print(json.dumps(_xla._start_method()))\n"
+    )
+    assert last_json_line(code) == "spawn"
