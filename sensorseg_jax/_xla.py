@@ -31,7 +31,9 @@ One core, one XLA thread
     of both cores' threads on the one core (1.5x slower). The thread count also sets the bits:
     XLA sums a large axis in per-thread parts (ellipsoid covariances of 65536 points differ in
     their last bits between 1 and 2 threads), so a job's bits are those of a one-thread run
-    wherever it runs (`one_xla_thread_here` gives the same in a process of its own).
+    wherever it runs (`one_xla_thread_here` gives the same in a process of its own). While XLA
+    compiles, such a process's threads may use every core (`compile_on_every_core`): its
+    computations stay one thread, its compiles use the idle cores.
 """
 
 from __future__ import annotations
@@ -141,6 +143,49 @@ def _exit_with_parent(parent: int, every: float = 1.0):
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
+_COMPILE_STARTS = "/jax/compilation_cache/compile_requests_use_cache"  # before the cache read
+_COMPILE_ENDS = "/jax/core/compile/backend_compile_duration"  # after the compile (or the load)
+
+
+def _set_thread_affinity(cores):
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cores)
+        except OSError:  # a thread that ended meanwhile
+            pass
+
+
+def compile_on_every_core(own_core: int, every: set):
+    """While XLA compiles, let this pinned process's threads use `every` core; back on
+    `own_core` once the compile ends. XLA sized its compute pool when its backend started on the
+    one core, so the computations stay one thread (the same bits); its compiler runs codegen on
+    a pool of its own, which then uses the idle cores: a cold `--paper-only` took 57.7 / 61.0 s
+    against 62.4 / 66.8 s, warm the same (interleaved; docs/results.md). Hooked on JAX's compile
+    events, which fire where the persistent cache is on (`enable_compilation_cache`)."""
+    import jax.monitoring
+
+    def starts(event, **_):
+        if event == _COMPILE_STARTS:
+            _set_thread_affinity(every)
+
+    def ends(event, duration, **_):
+        if event == _COMPILE_ENDS:
+            _set_thread_affinity({own_core})
+
+    jax.monitoring.register_event_listener(starts)
+    jax.monitoring.register_event_duration_secs_listener(ends)
+
+
+def _pin_for_one_xla_thread(core: int | None) -> int | None:
+    """`pin_to_one_core`, with the compiles on every core this process had."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    every = os.sched_getaffinity(0)
+    chosen = pin_to_one_core(core)
+    compile_on_every_core(chosen, every)
+    return chosen
+
+
 def _init_one_core_worker(counter, jax_cache):
     """In a fresh worker process, before JAX starts: its own core (one XLA thread), the parent's
     cache, and an exit when the parent dies."""
@@ -148,7 +193,7 @@ def _init_one_core_worker(counter, jax_cache):
     with counter.get_lock():
         index = counter.value
         counter.value += 1
-    pin_to_one_core(index)
+    _pin_for_one_xla_thread(index)
     _warn_if_jax_started()
     if jax_cache:
         import jax
@@ -169,10 +214,11 @@ def jax_started() -> bool:
 def one_xla_thread_here() -> bool:
     """Pin this process to one core if JAX has not started yet, so its XLA runs one thread, as
     in a `one_core_pool` worker: XLA's threaded sums split their order by thread count, so a
-    job gives the same bits here as in a worker. Returns whether it pinned."""
+    job gives the same bits here as in a worker (and compiles on every core, as a worker does).
+    Returns whether it pinned."""
     if jax_started():
         return False
-    return pin_to_one_core() is not None
+    return _pin_for_one_xla_thread(None) is not None
 
 
 def _warn_if_jax_started():
@@ -242,6 +288,7 @@ __all__ = [
     "one_xla_thread_here",
     "cache_dir",
     "pin_to_one_core",
+    "compile_on_every_core",
     "available_cores",
     "worker_count",
     "one_core_pool",

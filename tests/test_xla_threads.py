@@ -9,6 +9,7 @@ and, since XLA sums a large axis in per-thread parts, other low bits than one th
 
 from __future__ import annotations
 
+import os
 import pkgutil
 import sys
 
@@ -94,13 +95,45 @@ def test_forked_worker_sums_as_a_pinned_process():
         "with _xla.one_core_pool(1) as pool:\n"
         "    print(pool.submit(_column_sums).result().view('uint32').tolist())\n"
     )
-    pinned = (
-        "from sensorseg_jax._xla import one_xla_thread_here\n"
-        "assert one_xla_thread_here()\n"
+    np.testing.assert_array_equal(last_json_line(code), last_json_line(_PINNED_SUMS))
+
+
+# A process pinned to one core throughout (no compile hook): one XLA thread's sums.
+_PINNED_SUMS = (
+    "from sensorseg_jax._xla import pin_to_one_core\n"
+    "assert pin_to_one_core() is not None\n"
+    "from tests.test_xla_threads import _column_sums\n"
+    "print(_column_sums().view('uint32').tolist())\n"
+)
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+    reason="needs two cores",
+)
+def test_compiles_use_every_core_and_computations_one(tmp_path):
+    """A pinned process's threads may use every core while XLA compiles, are back on one core
+    after, and its sums stay those of a process pinned throughout (one compute thread).
+    Mutations caught: `compile_on_every_core` not called by `_pin_for_one_xla_thread` (one core
+    during the compile), and its re-pin dropped (every core after)."""
+    code = (
+        "import json, os\n"
+        "import jax.monitoring\n"
+        "from sensorseg_jax import _xla\n"
+        "assert _xla.one_xla_thread_here()\n"
+        "during = []\n"
+        "jax.monitoring.register_event_listener(lambda e, **_: during.append(\n"
+        "    len(os.sched_getaffinity(0))) if e == _xla._COMPILE_STARTS else None)\n"
         "from tests.test_xla_threads import _column_sums\n"
-        "print(_column_sums().view('uint32').tolist())\n"
+        "sums = _column_sums().view('uint32').tolist()\n"
+        "after = sorted({len(os.sched_getaffinity(int(t))) for t in os.listdir('/proc/self/task')})\n"
+        "print(json.dumps([max(during), after, sums]))\n"
     )
-    np.testing.assert_array_equal(last_json_line(code), last_json_line(pinned))
+    cache = {"JAX_COMPILATION_CACHE_DIR": str(tmp_path)}  # the hook rides the cache's events
+    during, after, sums = last_json_line(code, env=cache)
+    assert during == len(os.sched_getaffinity(0)), "the compile ran on one core"
+    assert after == [1], f"threads left on {after} cores after the compile"
+    np.testing.assert_array_equal(sums, last_json_line(_PINNED_SUMS))
 
 
 def test_pool_spawns_once_jax_or_a_thread_runs():
