@@ -148,7 +148,11 @@ _COMPILE_ENDS = "/jax/core/compile/backend_compile_duration"  # after the compil
 
 
 def _set_thread_affinity(cores):
-    for tid in os.listdir("/proc/self/task"):
+    try:
+        threads = os.listdir("/proc/self/task")
+    except OSError:  # no /proc: this thread alone
+        threads = ["0"]
+    for tid in threads:
         try:
             os.sched_setaffinity(int(tid), cores)
         except OSError:  # a thread that ended meanwhile
