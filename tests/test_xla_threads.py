@@ -60,17 +60,21 @@ def _column_sums(_=None):
     return np.asarray(sums)
 
 
+# A process pinned to one core throughout (no compile hook): one XLA thread's sums.
+_PINNED_SUMS = (
+    "from sensorseg_jax._xla import pin_to_one_core\n"
+    "assert pin_to_one_core() is not None\n"
+    "from tests.test_xla_threads import _column_sums\n"
+    "print(_column_sums().view('uint32').tolist())\n"
+)
+
+
 def test_worker_and_pinned_process_sum_alike():
-    """A `one_core_pool` worker and a process pinned by `one_xla_thread_here` before JAX starts
-    give the same bits. Mutation caught: the pinning dropped from `_init_one_core_worker` (the
-    worker then runs every core's threads) on a machine of two or more cores."""
-    code = (
-        "from sensorseg_jax._xla import one_xla_thread_here\n"
-        "assert one_xla_thread_here()\n"
-        "from tests.test_xla_threads import _column_sums\n"
-        "print(_column_sums().view('uint32').tolist())\n"
-    )
-    pinned = np.array(last_json_line(code), np.uint32)
+    """A `one_core_pool` worker and a process pinned before JAX starts give the same bits
+    (`one_xla_thread_here`'s process against the same: the compile test below). Mutation
+    caught: the pinning dropped from `_init_one_core_worker` (the worker then runs every core's
+    threads) on a machine of two or more cores."""
+    pinned = np.array(last_json_line(_PINNED_SUMS), np.uint32)
     with _xla.one_core_pool(1) as pool:
         in_worker = pool.submit(_column_sums).result()
     np.testing.assert_array_equal(in_worker.view(np.uint32), pinned)
@@ -96,15 +100,6 @@ def test_forked_worker_sums_as_a_pinned_process():
         "    print(pool.submit(_column_sums).result().view('uint32').tolist())\n"
     )
     np.testing.assert_array_equal(last_json_line(code), last_json_line(_PINNED_SUMS))
-
-
-# A process pinned to one core throughout (no compile hook): one XLA thread's sums.
-_PINNED_SUMS = (
-    "from sensorseg_jax._xla import pin_to_one_core\n"
-    "assert pin_to_one_core() is not None\n"
-    "from tests.test_xla_threads import _column_sums\n"
-    "print(_column_sums().view('uint32').tolist())\n"
-)
 
 
 @pytest.mark.skipif(

@@ -19,7 +19,7 @@ completion order); a kill loses at most the batches in flight.
 
 Local backend, `workers`: 1 runs the batches in this process, one after another (XLA
 uses every core for each, and may sum in another order than one thread: other low bits).
-N > 1 runs them in N spawned processes, each pinned to one
+N > 1 runs them in N worker processes (`one_core_pool`), each pinned to one
 core with one XLA thread (`sensorseg_jax._xla.pin_to_one_core`): on the 2-core CPU this
 layout ran the paper step 1.6-1.75x more env-ticks per CPU second than one process
 with XLA's default thread pool (results/throughput/flags_ab.json). `workers=0`: one per available
