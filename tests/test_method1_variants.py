@@ -10,6 +10,8 @@
   that scores (mutation: keeping the worse primitive on a strict gain); its candidates, run
   side by side, score what each scores alone (mutations: keys per copy, leaves all shared);
 - `Method1QPolicy`: greedy on Q over `state_of`, held until the state changes.
+- `search_method1_actions`: its starts are the scene's own draw, one jitted program (mutation:
+  the reset run eagerly, about 120 small programs a row).
 """
 
 import jax
@@ -314,3 +316,62 @@ def test_lost_view_states_decide_a_lost_vector_by_its_own_code():
     assert policy.action_of(6) == 5
     policy = policy.with_action(5, 7)
     assert first(lost([0.2, 0.0], -1)) == 7 and first(lost([5.1, 0.0], 1)) == 5
+
+
+_COMPILED_BY_SEARCH_STARTS = """
+import collections, json, logging, re, jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_log_compiles", True)
+names = collections.Counter()
+class Names(logging.Handler):
+    def emit(self, record):
+        m = re.search(r"Finished XLA compilation of jit\\((\\S+)\\)", record.getMessage())
+        names.update([m.group(1)] if m else [])
+logging.getLogger("jax").addHandler(Names())
+logging.getLogger("jax").setLevel(logging.DEBUG)
+from sensorseg_jax.methods import action_search as AS, ellipsoids as E, method1 as M
+from sensorseg_jax.methods import method1_diagnosis
+from sensorseg_jax.scenes import make_scene
+scene = make_scene("paper")
+params = scene.default_params().validate()
+d = 5
+pol = M.Method1Policy(
+    ells=E.Ellipsoids(mean=jnp.zeros((1, d)), cov=jnp.eye(d)[None] * 1e6,
+                      whiten=jnp.eye(d)[None] * 1e-3, active=jnp.ones(1, bool),
+                      rank=jnp.ones(1, jnp.int32)),
+    actions=jnp.zeros(1, jnp.int32),
+    lost_actions=jnp.zeros(M.num_lost_codes(scene.num_objects), jnp.int32),
+    action_ticks=jnp.int32(1), switch_on="state_change")
+key = jax.random.PRNGKey(7)
+seen = {}
+class Drawn(Exception):
+    pass
+def stop(scene_, params_, starts, policy):
+    seen["starts"] = starts
+    raise Drawn
+method1_diagnosis.execution_stats = stop
+names.clear()
+try:
+    AS.search_method1_actions(scene, params, pol, key, AS.SearchConfig(trials=64), progress=False)
+except Drawn:
+    pass
+drawn = dict(names)
+alone = jax.jit(lambda k: scene.reset_batch(k, params, 64))(key)
+same = all(np.array_equal(np.asarray(a), np.asarray(b))
+           for a, b in zip(jax.tree.leaves(seen["starts"]), jax.tree.leaves(alone)))
+print(json.dumps({"names": drawn, "same": same}))
+"""
+
+
+def test_search_draws_its_starts_as_one_program():
+    """The action search's starts are the scene's own draw from its key, made by one jitted
+    program (`search_starts`). Drawn eagerly, each jnp op of the reset compiled a program of its
+    own: about 120 per `_plus` row, every run, since each is below the persistent cache's
+    threshold. Mutation caught: `scene.reset_batch(key, params, trials)` called eagerly again."""
+    from tests.fresh_python import last_json_line
+
+    out = last_json_line(_COMPILED_BY_SEARCH_STARTS)
+    assert out["same"], "the search's starts are not the scene's draw from its key"
+    names = out["names"]
+    assert names.get("search_starts") == 1, names
+    others = {n: c for n, c in names.items() if n != "search_starts"}
+    assert sum(others.values()) <= 3, f"programs beside the one draw: {others}"

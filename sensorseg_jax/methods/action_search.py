@@ -136,7 +136,11 @@ def search_method1_actions(
     those ticks counted too). Returns (policy, log)."""
     from sensorseg_jax.methods.method1_diagnosis import execution_stats
 
-    starts = scene.reset_batch(key, params, config.validate().trials)
+    trials = config.validate().trials
+    # one jitted draw, as every other start: run eagerly it compiled ~120 tiny programs a row
+    starts = jit_over_params(
+        scene, params, lambda p, k: scene.reset_batch(k, p, trials), "search_starts"
+    )(key)
     visits = execution_stats(scene, params, starts, policy)
     order = sorted(policy.decision_states(), key=lambda j: -int(visits["decisions"][j]))
     found, log = search_actions(
