@@ -13,7 +13,7 @@ from sensorseg_jax.methods import method1 as M
 from sensorseg_jax.params import GridParams, ParamError
 from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.sensing.obs import Obs
-from tests.fresh_python import last_json_line
+from tests.fresh_python import COUNT_COMPILES, last_json_line
 
 SCENE = make_scene("gridworld")
 PARAMS = GridParams()
@@ -431,16 +431,9 @@ def test_the_lost_switch_and_the_interval():
         )[:2] == (rule == "state_change", 2 if rule == "state_change" else 1), rule
 
 
-_COMPILED_BY_BUILD = """
-import collections, json, logging, re, jax
-jax.config.update("jax_log_compiles", True)
-names = collections.Counter()
-class Names(logging.Handler):
-    def emit(self, record):
-        m = re.search(r"Finished XLA compilation of jit\\((\\S+)\\)", record.getMessage())
-        names.update([m.group(1)] if m else [])
-logging.getLogger("jax").addHandler(Names())
-logging.getLogger("jax").setLevel(logging.DEBUG)
+_COMPILED_BY_BUILD = (
+    COUNT_COMPILES
+    + """
 from tests.test_method1 import CFG, M, PARAMS, SCENE
 key = jax.random.PRNGKey(0)
 names.clear()
@@ -448,6 +441,7 @@ result = M.build(SCENE, PARAMS, CFG, key, progress=False)
 M.summary(SCENE, CFG, result), result.policy.compact()
 print(json.dumps(names))
 """
+)
 
 
 def test_build_compiles_its_named_programs_and_no_host_glue():

@@ -27,6 +27,7 @@ from sensorseg_jax.params import GridParams, ParamError
 from sensorseg_jax.scenes import make_scene
 from sensorseg_jax.scenes.base import GOAL
 from sensorseg_jax.sensing.obs import Obs
+from tests.fresh_python import COUNT_COMPILES, last_json_line
 
 
 def _discs(centres, radius):
@@ -318,16 +319,10 @@ def test_lost_view_states_decide_a_lost_vector_by_its_own_code():
     assert first(lost([0.2, 0.0], -1)) == 7 and first(lost([5.1, 0.0], 1)) == 5
 
 
-_COMPILED_BY_SEARCH_STARTS = """
-import collections, json, logging, re, jax, jax.numpy as jnp, numpy as np
-jax.config.update("jax_log_compiles", True)
-names = collections.Counter()
-class Names(logging.Handler):
-    def emit(self, record):
-        m = re.search(r"Finished XLA compilation of jit\\((\\S+)\\)", record.getMessage())
-        names.update([m.group(1)] if m else [])
-logging.getLogger("jax").addHandler(Names())
-logging.getLogger("jax").setLevel(logging.DEBUG)
+_COMPILED_BY_SEARCH_STARTS = (
+    COUNT_COMPILES
+    + """
+import jax.numpy as jnp, numpy as np
 from sensorseg_jax.methods import action_search as AS, ellipsoids as E, method1 as M
 from sensorseg_jax.methods import method1_diagnosis
 from sensorseg_jax.scenes import make_scene
@@ -360,6 +355,7 @@ same = all(np.array_equal(np.asarray(a), np.asarray(b))
            for a, b in zip(jax.tree.leaves(seen["starts"]), jax.tree.leaves(alone)))
 print(json.dumps({"names": drawn, "same": same}))
 """
+)
 
 
 def test_search_draws_its_starts_as_one_program():
@@ -367,8 +363,6 @@ def test_search_draws_its_starts_as_one_program():
     program (`search_starts`). Drawn eagerly, each jnp op of the reset compiled a program of its
     own: about 120 per `_plus` row, every run, since each is below the persistent cache's
     threshold. Mutation caught: `scene.reset_batch(key, params, trials)` called eagerly again."""
-    from tests.fresh_python import last_json_line
-
     out = last_json_line(_COMPILED_BY_SEARCH_STARTS)
     assert out["same"], "the search's starts are not the scene's draw from its key"
     names = out["names"]
