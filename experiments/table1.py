@@ -251,7 +251,11 @@ def run_method1(
         summary = M.summary(scene, m1cfg, built)
     with TM.phase("evaluation"):
         result = ev.evaluate(
-            scene, params, starts, with_epsilon(scene, built.policy.compact(), eval_epsilon)
+            scene,
+            params,
+            starts,
+            with_epsilon(scene, built.policy.compact(), eval_epsilon),
+            shrink=True,
         )
     return {
         "num_states": summary["num_states"],
@@ -283,7 +287,9 @@ def run_searched(scene, params, cfg: Table1Config, m1cfg: M.Method1Config, key, 
             {**c, "from": names[c["from"]], "to": names[c["to"]]} for c in log["changes"]
         ]
     with TM.phase("evaluation"):
-        result = ev.evaluate(scene, params, starts, with_epsilon(scene, policy, cfg.eval_epsilon))
+        result = ev.evaluate(
+            scene, params, starts, with_epsilon(scene, policy, cfg.eval_epsilon), shrink=True
+        )
     return {
         "num_states": summary["num_states"],
         "search_ticks": summary["search_ticks"] + log["search_ticks"],

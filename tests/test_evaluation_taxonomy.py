@@ -124,3 +124,29 @@ class SeesState(Policy):
 def test_a_sees_state_policy_gets_the_scene_state():
     tax = ev.evaluate(SCENE, PARAMS, STARTS, SeesState())["taxonomy"]
     assert tax["timeout_loop"] == N
+
+
+def test_a_shrinking_batch_keeps_every_trial_and_its_record():
+    """`run_trials(..., shrink=True)` gathers the trials still running into an eighth of the
+    batch once no more run. Every final state and every trial's record must be those of the
+    full batch, for a policy that draws from its keys, in a small field where the trials end
+    apart (mutations caught: the gathered trials' record not written back; the record's rows
+    indexed over the whole batch, not the gathered one)."""
+    from sensorseg_jax.learning.policy import EpsilonPolicy, RepeatPrimitive
+    from sensorseg_jax.params import GridParams
+
+    grid = make_scene("gridworld")
+    small = GridParams(size=10.0, goal_radius=2.5, trial_ticks=300)
+    policy = EpsilonPolicy(
+        base=RepeatPrimitive(primitive=0), epsilon=jnp.float32(0.8), num_primitives=4
+    )
+    starts = grid.reset_batch(jax.random.PRNGKey(4), small, 128)
+    full, full_recent = ev.run_trials(grid, small, starts, policy, seed=2, record=True)
+    shrunk, recent = ev.run_trials(grid, small, starts, policy, seed=2, record=True, shrink=True)
+    for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(shrunk)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.asarray(full_recent), np.asarray(recent))
+    ticks = np.sort(np.asarray(full.t))[::-1]
+    assert ticks[128 // 8] < ticks[0]  # trials ran on after the gather: the small batch stepped
+    assert (np.asarray(full.event) == ev.TIMEOUT).sum() > 0  # and some of them time out
+    assert ev.summarize(full, full_recent) == ev.summarize(shrunk, recent)

@@ -194,7 +194,7 @@ def stubbed_rows(monkeypatch):
     """table1's row code with stubs for learning, building and scoring: the policies scored."""
     seen = []
 
-    def evaluate(scene, params, starts, policy):
+    def evaluate(scene, params, starts, policy, shrink=False):
         seen.append(policy)
         return {"success_rate": 0.0}
 

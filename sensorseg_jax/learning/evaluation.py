@@ -87,7 +87,7 @@ def _run_trials_fn(scene: Scene, record: bool):
         trials are copies of `key_block` starts, each copy drawing that block's keys. `shrink`
         (decreasing sizes): once no more trials than the next size still run, the running ones
         are gathered into a batch of that size, so that the ticks after a trial's end cost
-        nothing (the same trials, the same keys; not with `record`)."""
+        nothing (the same trials, the same keys, and with `record` the same record)."""
         act = jax.vmap(lambda pol, c, obs, k: pol.act(c, obs, k), in_axes=(policy_axes, 0, 0, 0))
         init = jax.vmap(lambda pol, obs: pol.init(obs), in_axes=(policy_axes, 0))
         carry0 = init(policy, policy_input(policy, starts))
@@ -112,7 +112,8 @@ def _run_trials_fn(scene: Scene, record: bool):
                 prims, pc = act(pol, pc, policy_input(policy, s), trial_keys(sub, origin))
                 if record:  # running trials write their primitive at slot t % W
                     slot = jnp.where(s.event == RUNNING, s.t % RECENT_WINDOW, RECENT_WINDOW)
-                    recent = recent.at[jnp.arange(n), slot].set(prims.astype(jnp.int8), mode="drop")
+                    rows = jnp.arange(s.t.shape[0])  # the batch's slots (fewer once shrunk)
+                    recent = recent.at[rows, slot].set(prims.astype(jnp.int8), mode="drop")
                 s = jax.vmap(lambda st, a: scene.step(st, a, params))(s, prims)
                 return s, pc, k, i + 1, recent
 
@@ -122,24 +123,23 @@ def _run_trials_fn(scene: Scene, record: bool):
         if not shrink:
             final, _, _, _, recent = jax.lax.while_loop(cond, body_of(policy, None), c)
             return (final, recent) if record else final
-        if record:
-            raise ValueError("shrink does not keep the record")
 
-        def put_back(final, states, origin):  # each slot's state to its trial's place
-            return jax.tree.map(lambda f, x: f.at[origin].set(x), final, states)
+        def put_back(final, slots, origin):  # each slot's state and record to its trial's place
+            return jax.tree.map(lambda f, x: f.at[origin].set(x), final, slots)
 
-        final, origin, pol = starts, jnp.arange(n), policy
+        final, origin, pol = (starts, recent0), jnp.arange(n), policy
         for size in shrink:
             c = jax.lax.while_loop(
                 lambda c: jnp.sum(c[0].event == RUNNING) > size, body_of(pol, origin), c
             )
-            final = put_back(final, c[0], origin)
+            final = put_back(final, (c[0], c[4]), origin)
             keep = jnp.argsort(c[0].event != RUNNING, stable=True)[:size]
             take = lambda a: a[keep]  # noqa: E731
-            c = (jax.tree.map(take, c[0]), jax.tree.map(take, c[1])) + c[2:]
+            c = (jax.tree.map(take, c[0]), jax.tree.map(take, c[1]), c[2], c[3], c[4][keep])
             origin, pol = origin[keep], _take_trials(pol, policy_axes, keep)
         c = jax.lax.while_loop(cond, body_of(pol, origin), c)
-        return put_back(final, c[0], origin)
+        final, recent = put_back(final, (c[0], c[4]), origin)
+        return (final, recent) if record else final
 
     return run
 
@@ -187,16 +187,38 @@ def _jitted(make, scene: Scene, params, *static):
     return _JITTED[key][1]
 
 
+def _shrinking_run_fn(scene: Scene, record: bool, sizes: tuple):
+    full = _run_trials_fn(scene, record)
+
+    def run(params, starts, policy, key):
+        return full(params, starts, policy, key, shrink=sizes)
+
+    return run
+
+
 def run_trials(
-    scene: Scene, params, starts: SceneState, policy, seed: int = 0, record: bool = False
+    scene: Scene,
+    params,
+    starts: SceneState,
+    policy,
+    seed: int = 0,
+    record: bool = False,
+    shrink: bool = False,
 ):
     """Run `policy` from each start until every trial has ended. Jitted; returns final states.
 
     record=True also returns the last `RECENT_WINDOW` primitives of each trial, int8[n, W],
     slot t % W holding the primitive chosen at tick t (for `summarize`). The record is a
-    side output only: the final states are the same either way.
+    side output only: the final states are the same either way. shrink=True gathers the
+    trials still running into an eighth of the batch once no more run (the same trials and
+    record; a second loop body to compile, fewer ticks to run when a few trials run long).
     """
-    return _jitted(_run_trials_fn, scene, params, bool(record))(
+    n = starts.t.shape[0]
+    sizes = (n >> 3,) if shrink and n >> 3 >= 8 else ()
+    make, static = (
+        (_shrinking_run_fn, (bool(record), sizes)) if sizes else (_run_trials_fn, (bool(record),))
+    )
+    return _jitted(make, scene, params, *static)(
         scene.prepare(params), starts, policy, jax.random.PRNGKey(seed)
     )
 
@@ -273,8 +295,10 @@ def summarize(final: SceneState, recent=None) -> dict:
     }
 
 
-def evaluate(scene: Scene, params, starts: SceneState, policy, seed: int = 0) -> dict:
-    return summarize(*run_trials(scene, params, starts, policy, seed, record=True))
+def evaluate(
+    scene: Scene, params, starts: SceneState, policy, seed: int = 0, shrink: bool = False
+) -> dict:
+    return summarize(*run_trials(scene, params, starts, policy, seed, record=True, shrink=shrink))
 
 
 def trace_trial(scene: Scene, params, start: SceneState, policy, num_ticks: int, seed: int = 0):
