@@ -80,8 +80,13 @@ def _make_starts_fn(scene: Scene, num_trials: int):
     return lambda params, k: scene.reset_batch(k, params, num_trials)
 
 
-def _run_trials_fn(scene: Scene, record: bool):
-    def run(params, starts, policy, key, policy_axes=None, key_block=None, shrink=()):
+def shrink_sizes(n: int, shifts) -> tuple:
+    """The batch sizes a `shrink` gathers `n` trials into: n >> k for each k, 8 at least."""
+    return tuple(n >> k for k in shifts if n >> k >= 8)
+
+
+def _run_trials_fn(scene: Scene, record: bool, default_shrink: tuple = ()):
+    def run(params, starts, policy, key, policy_axes=None, key_block=None, shrink=default_shrink):
         """`policy_axes` (a prefix tree of the policy: 0 or None per leaf) runs a policy per
         trial, its 0 leaves stacked over the trials (`policies_side_by_side`); `key_block`: the
         trials are copies of `key_block` starts, each copy drawing that block's keys. `shrink`
@@ -187,15 +192,6 @@ def _jitted(make, scene: Scene, params, *static):
     return _JITTED[key][1]
 
 
-def _shrinking_run_fn(scene: Scene, record: bool, sizes: tuple):
-    full = _run_trials_fn(scene, record)
-
-    def run(params, starts, policy, key):
-        return full(params, starts, policy, key, shrink=sizes)
-
-    return run
-
-
 def run_trials(
     scene: Scene,
     params,
@@ -213,12 +209,8 @@ def run_trials(
     trials still running into an eighth of the batch once no more run (the same trials and
     record; a second loop body to compile, fewer ticks to run when a few trials run long).
     """
-    n = starts.t.shape[0]
-    sizes = (n >> 3,) if shrink and n >> 3 >= 8 else ()
-    make, static = (
-        (_shrinking_run_fn, (bool(record), sizes)) if sizes else (_run_trials_fn, (bool(record),))
-    )
-    return _jitted(make, scene, params, *static)(
+    sizes = shrink_sizes(starts.t.shape[0], (3,) if shrink else ())
+    return _jitted(_run_trials_fn, scene, params, bool(record), sizes)(
         scene.prepare(params), starts, policy, jax.random.PRNGKey(seed)
     )
 

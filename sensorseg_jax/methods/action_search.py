@@ -59,7 +59,7 @@ def _candidates_fn(
         policies, axes = ev.policies_side_by_side(candidates, n)
         copies = jax.tree.map(lambda x: jnp.concatenate([x] * num_primitives), starts)
         total = n * num_primitives  # a trial's end frees its ticks: the batch halves as trials end
-        sizes = tuple(total >> k for k in range(1, 4) if total >> k >= 8) if shrink else ()
+        sizes = ev.shrink_sizes(total, (1, 2, 3) if shrink else ())
         final = run(p, copies, policies, jax.random.PRNGKey(0), axes, n, sizes)
         per_candidate = lambda a: a.reshape(num_primitives, n)  # noqa: E731
         return (
