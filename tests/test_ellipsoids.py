@@ -1,5 +1,6 @@
 """Concentration ellipsoids: fitting recovers a known ellipsoid, membership and the overlap rule."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -98,6 +99,8 @@ def test_lower_rank_owns_overlaps_and_outside_points_take_the_nearest():
     assert bool(inside) and int(slot) == 1
     slot, inside = E.classify(ells, jnp.array([-40.0, 0.0]))
     assert not bool(inside) and int(slot) == 0
+    slot, inside = E.classify(ells, jnp.array([40.0, 0.0]))  # not the first slot by default
+    assert not bool(inside) and int(slot) == 1
 
 
 def test_inactive_slots_are_ignored_and_compact_keeps_the_union():
@@ -109,3 +112,19 @@ def test_inactive_slots_are_ignored_and_compact_keeps_the_union():
     np.testing.assert_array_equal(
         np.asarray(E.inside_any_batch(small, pts)), np.asarray(E.inside_any_batch(ells, pts))
     )
+
+
+@pytest.mark.parametrize("k", [1, 2, 8, 72])
+def test_first_argmin_is_argmin_on_ties_infinities_and_nans(k):
+    """The unrolled argmin that classify uses gives jnp.argmin's index in every case it meets:
+    ties (the first minimum), inactive slots at inf, rows all inf, and NaN (the first NaN).
+    Mutations caught: the last of tied minima kept (the loop run upward), NaN not handled."""
+    rng = np.random.default_rng(k)
+    v = rng.integers(0, 4, size=(512, k)).astype(np.float32)  # few values: many ties
+    v[rng.random(v.shape) < 0.2] = np.inf
+    v[::7] = np.inf
+    v[3::11, rng.integers(0, k)] = np.nan
+    v[5::13, ::2], v[5::13, 1::2] = -0.0, 0.0  # signed zeros tie
+    got = np.asarray(jax.jit(jax.vmap(E.first_argmin))(jnp.asarray(v)))
+    np.testing.assert_array_equal(got, np.asarray(jnp.argmin(jnp.asarray(v), axis=-1)))
+    assert got.dtype == np.int32
