@@ -159,9 +159,11 @@ COUNT_CASES = {
     "benchmarks.mjx_throughput": [(["--ticks", "0"], "argument --ticks: 0 must be an int >= 1")],
     "benchmarks.table1_timing": [(["--smoke", "--nosuch"], "unrecognized arguments: --nosuch")],
     "benchmarks.action_search": [(["--states", "0"], "argument --states: 0 must be an int >= 1")],
+    "benchmarks.classify": [(["--trials", "0"], "argument --trials: 0 must be an int >= 1")],
 }
 NO_SEED = {
     "benchmarks.action_search",
+    "benchmarks.classify",
     "benchmarks.xla_flags_ab",
     "benchmarks.table1_timing",
 }  # no --seed flag: nothing random to seed
