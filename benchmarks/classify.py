@@ -7,9 +7,10 @@ batched method 1 rollout. Two layouts, timed in interleaved rounds on the same v
 (`benchmarks.timing.time_interleaved`), at 16, 32 and 72 slots (72: the lost-view states under
 odometry memory), in one process on one core with one XLA thread (as Table 1's rows):
   argmin        `jnp.argmin` over the slots (the code before a31f720: the baseline)
-  first_argmin  `ellipsoids.first_argmin`, a min and a min of indices (the package's)
+  first_argmin  `sensorseg_jax.reduce.first_argmin`, a min and a min of indices (the package's)
 Both must give the same slots (`same_slots`); the JSON holds CPU seconds per call and the
-speedup of each against the baseline.
+speedup of each against the baseline. `nearest_datum`: the same two reductions as method 2's
+learner meets them, one argmin over its 6144 data slots per tick (unbatched), 100 ticks a call.
 """
 
 from __future__ import annotations
@@ -51,6 +52,34 @@ def random_ellipsoids(key, slots: int):
         active=jnp.arange(slots) < slots - 2,  # a compact zone has idle slots at its end
         rank=jax.random.randint(k_rank, (slots,), 0, 6),
     )
+
+
+def nearest_datum(repeats: int, slots: int = 6144, ticks: int = 100) -> dict:
+    """argmin against first_argmin over method 2's data slots, one call per tick."""
+    from sensorseg_jax.reduce import first_argmin
+
+    d2 = jax.random.uniform(jax.random.PRNGKey(2), (slots,))
+
+    def ticks_of(index):  # each tick's distances depend on the last index: nothing is hoisted
+        step = lambda t, i: index(d2 + i.astype(d2.dtype) * 1e-9)  # noqa: E731
+        return jax.jit(lambda: jax.lax.fori_loop(0, ticks, step, jnp.int32(0)))
+
+    layouts = {"argmin": ticks_of(jnp.argmin), "first_argmin": ticks_of(first_argmin)}
+    same = int(layouts["argmin"]()) == int(layouts["first_argmin"]())
+    times = time_interleaved(
+        {name: lambda fn=fn: jax.block_until_ready(fn()) for name, fn in layouts.items()}, repeats
+    )
+    cpu = {name: t[2] / ticks for name, t in times.items()}
+    print(
+        f"nearest datum of {slots}: argmin {cpu['argmin'] * 1e6:.1f} us, first_argmin "
+        f"{cpu['first_argmin'] * 1e6:.1f} us per tick ({cpu['argmin'] / cpu['first_argmin']:.1f}x)"
+    )
+    return {
+        "data_slots": slots,
+        "cpu_seconds_per_tick": cpu,
+        "speedup_cpu_vs_argmin": {n: cpu["argmin"] / v for n, v in cpu.items()},
+        "same_index": same,
+    }
 
 
 def main(argv=None):
@@ -97,6 +126,7 @@ def main(argv=None):
             f"({per_slots[str(slots)]['speedup_cpu_vs_argmin']['first_argmin']:.1f}x), same "
             f"slots: {per_slots[str(slots)]['same_slots']}"
         )
+    per_slots["nearest_datum"] = nearest_datum(args.repeats)
     payload = {
         "benchmark": "classify",
         "trials": args.trials,

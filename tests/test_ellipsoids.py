@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from sensorseg_jax.methods import ellipsoids as E
+from sensorseg_jax.reduce import first_argmin
 
 
 def uniform_in_ellipsoid(rng, n, centre, shape):
@@ -116,7 +117,7 @@ def test_inactive_slots_are_ignored_and_compact_keeps_the_union():
 
 @pytest.mark.parametrize("k", [1, 2, 8, 72])
 def test_first_argmin_is_argmin_on_ties_infinities_and_nans(k):
-    """The unrolled argmin that classify uses gives jnp.argmin's index in every case it meets:
+    """The argmin that classify and method 2's nearest datum use (`sensorseg_jax.reduce`) gives jnp.argmin's index in every case it meets:
     ties (the first minimum), inactive slots at inf, rows all inf, and NaN (the first NaN).
     Mutations caught: the last of tied minima kept (the loop run upward), NaN not handled."""
     rng = np.random.default_rng(k)
@@ -125,6 +126,10 @@ def test_first_argmin_is_argmin_on_ties_infinities_and_nans(k):
     v[::7] = np.inf
     v[3::11, rng.integers(0, k)] = np.nan
     v[5::13, ::2], v[5::13, 1::2] = -0.0, 0.0  # signed zeros tie
-    got = np.asarray(jax.jit(jax.vmap(E.first_argmin))(jnp.asarray(v)))
+    got = np.asarray(jax.jit(jax.vmap(first_argmin))(jnp.asarray(v)))
     np.testing.assert_array_equal(got, np.asarray(jnp.argmin(jnp.asarray(v), axis=-1)))
     assert got.dtype == np.int32
+    valid = rng.random((64, k)) < 0.7  # method 2's first free slot: argmin of a validity mask
+    valid[::5] = True  # full: slot 0, as argmin gives
+    free = jax.jit(lambda m: first_argmin(m.astype(jnp.float32)))(jnp.asarray(valid))
+    np.testing.assert_array_equal(np.asarray(free), np.asarray(jnp.argmin(valid, axis=-1)))

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sensorseg_jax.pytree import pytree_dataclass
+from sensorseg_jax.reduce import first_argmin
 
 
 @pytree_dataclass
@@ -105,17 +106,6 @@ def classify(ells: Ellipsoids, x):
     any_inside = jnp.any(inside)
     slot = first_argmin(jnp.where(any_inside, score, delta))
     return slot, any_inside
-
-
-def first_argmin(v):
-    """`jnp.argmin` over the last (short) axis: the same index (the first minimum, or the first
-    NaN), as two plain reductions. XLA on CPU runs argmin's value-and-index reduction as a
-    scalar loop per row, where a min reduces vectorised: 7x faster for 2560 trials over 72
-    slots, in the tick of every batched method 1 rollout (it took most of the action search's)."""
-    nan = jnp.isnan(v)  # argmin's NaN is the least value; XLA's vectorised min may skip it
-    hit = jnp.where(jnp.any(nan, axis=-1, keepdims=True), nan, v == jnp.min(v, -1, keepdims=True))
-    first = jnp.where(hit, jnp.arange(v.shape[-1], dtype=jnp.float32), v.shape[-1])
-    return jnp.min(first, axis=-1).astype(jnp.int32)
 
 
 MIN_COMPACT_SIZE = 16  # the smallest compact size: a build's first stages share one compiled shape

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from sensorseg_jax.pytree import pytree_dataclass
+from sensorseg_jax.reduce import first_argmin
 
 _BIG = 1e30
 
@@ -84,7 +85,7 @@ def nearest(data: DataSet, q, mask=None, d2=None):
     `d2`: the squared distances from q to every slot, when the caller has them already."""
     ok = data.valid if mask is None else data.valid & mask
     d2 = jnp.where(ok, sq_dists(data.s, q) if d2 is None else d2, _BIG)
-    i = jnp.argmin(d2)
+    i = first_argmin(d2)  # argmin's own reduction is a scalar loop on CPU (sensorseg_jax.reduce)
     return i, d2[i]
 
 
@@ -102,7 +103,7 @@ def add_datum(data: DataSet, s, sdot, m, region, observed, tag, eps, beta, enabl
     full = jnp.all(data.valid)
     merge = enabled & has_same & ((d2 < eps * eps) | full)
     register = enabled & ~merge & ~full
-    free = jnp.argmin(data.valid)  # first free slot
+    free = first_argmin(data.valid.astype(jnp.float32))  # first free slot
     k = jnp.where(merge, j, free)
 
     def put(arr, value, when):
