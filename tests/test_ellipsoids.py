@@ -117,9 +117,10 @@ def test_inactive_slots_are_ignored_and_compact_keeps_the_union():
 
 @pytest.mark.parametrize("k", [1, 2, 8, 72])
 def test_first_argmin_is_argmin_on_ties_infinities_and_nans(k):
-    """The argmin that classify and method 2's nearest datum use (`sensorseg_jax.reduce`) gives jnp.argmin's index in every case it meets:
-    ties (the first minimum), inactive slots at inf, rows all inf, and NaN (the first NaN).
-    Mutations caught: the last of tied minima kept (the loop run upward), NaN not handled."""
+    """`reduce.first_argmin`, which classify and method 2's nearest datum use, gives jnp.argmin's
+    index in every case they meet: ties (the first minimum), inactive slots at inf, rows all
+    inf, NaN (the first NaN), and a validity mask (the first free slot, 0 when full).
+    Mutations caught: the last of tied minima kept (a max of the indices), NaN not handled."""
     rng = np.random.default_rng(k)
     v = rng.integers(0, 4, size=(512, k)).astype(np.float32)  # few values: many ties
     v[rng.random(v.shape) < 0.2] = np.inf
