@@ -321,14 +321,13 @@ def _row_compute(
     scene = make_scene(cfg.scene)
     params = cfg.world.apply(scene.default_params()).validate()
     t0 = time.perf_counter()
-    if memory != "lost_side":
-        if cfg.world.view_deg is not None:
-            raise ParamError(
-                "a memory row with view_deg set is not supported (wide view: lost_side)"
-            )
-        scene = with_row_memory(scene, params, memory, seed)
-        cfg = _memory_config(cfg)
+    if memory != "lost_side" and cfg.world.view_deg is not None:
+        raise ParamError("a memory row with view_deg set is not supported (wide view: lost_side)")
     with TM.PhaseTimer() as timer:  # timing: compile vs run seconds, per phase
+        if memory != "lost_side":
+            with TM.phase("memory_fit"):  # the odometry model's fit: this row's time too
+                scene = with_row_memory(scene, params, memory, seed)
+            cfg = _memory_config(cfg)
         starts = cfg.world.starts(scene, cfg.trials, seed)
         key = jax.random.fold_in(jax.random.PRNGKey(seed), METHODS.index(method))
         if method == "previous_work":

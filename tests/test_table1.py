@@ -102,13 +102,16 @@ def test_the_memory_table_beside_the_paper_table(smoke_run):
     """The default run writes the memory table too: the MEMORY_METHODS rows under the default
     memory, the memory's own experience in every row's search ticks, its states counted the
     paper's way with the lost-view states beside them. Catches: the memory rows run without
-    memory (lost_side), the fit's ticks left out, the table missing from table1.md."""
+    memory (lost_side), the fit's ticks left out, the fit's seconds left out of the row's
+    timing (its phase), the table missing from table1.md."""
     out, res = smoke_run
     mem = res["memory"]
     assert mem["kind"] == table1.DEFAULT_MEMORY
     assert [r["method"] for r in mem["rows"]] == list(table1.MEMORY_METHODS)
     fits = {r["memory_fit_ticks"] for r in mem["rows"]}
     assert len(fits) == 1 and fits.pop() > 0  # one fit, the same for every row, counted in each
+    assert all(r["timing"]["phases"]["memory_fit"]["wall_s"] > 0 for r in mem["rows"])
+    assert all("memory_fit" not in r["timing"]["phases"] for r in res["rows"])
     rows = {r["method"]: r for r in mem["rows"]}
     assert all(r["memory"] == table1.DEFAULT_MEMORY for r in mem["rows"])
     assert rows["previous_work"]["num_states_with_lost"] == G.NUM_MEMORY_STATES
